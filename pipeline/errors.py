@@ -1,0 +1,47 @@
+"""The few exceptions the package raises.
+
+Every error names *where* the problem is (file, trial, field) and *what was expected*,
+so that the CLI can print it as one clear line instead of a traceback.
+"""
+
+from __future__ import annotations
+
+
+def _where(file: str | None, trial: str | None, field: str | None) -> str:
+    parts = []
+    if file:
+        parts.append(f"file {file}")
+    if trial:
+        parts.append(f"trial {trial}")
+    if field:
+        parts.append(f"field {field}")
+    return ", ".join(parts)
+
+
+class PipelineError(ValueError):
+    """Base class: a problem the user can fix (bad input, bad config, stale archive)."""
+
+    def __init__(self, message: str, *, file: str | None = None, trial: str | None = None,
+                 field: str | None = None):
+        self.file = None if file is None else str(file)
+        self.trial = trial
+        self.field = field
+        self.detail = message
+        where = _where(self.file, trial, field)
+        super().__init__(f"{where}: {message}" if where else message)
+
+
+class InputError(PipelineError):
+    """A raw input (session folder, manifest, C3D/CSV file) is malformed or inconsistent."""
+
+
+class ConfigError(PipelineError):
+    """A user configuration or command-line value is invalid."""
+
+
+class ArchiveError(PipelineError):
+    """The HDF5 archive is missing, incomplete, or lacks a stage's required group."""
+
+
+class ModelError(PipelineError):
+    """Invalid model parameters (negative mass, unstable time step, ...)."""

@@ -1,0 +1,394 @@
+"""The HDF5 archive: one file per session, written atomically.
+
+Layout (documented in ``schemas/archive.schema.json``)::
+
+    /session                attrs: session (JSON of session.toml), provenance (JSON)
+    /session/manifest       attrs: rows (JSON list of manifest rows, all columns kept)
+    /trials/<id>            attrs: status ('read'|'failed'), reason, manifest_row (JSON),
+                                   source, source_sha256, info (JSON)
+    /trials/<id>/raw/plate/<channel>    float64 (n,), attrs unit, rate, starting_time
+    /trials/<id>/raw/markers/<name>     float64 (n, 3), attrs unit, rate, starting_time
+    /trials/<id>/<stage>    per-trial stage results (screen, peaks)
+    /tests/<T>/<stage>      per-height results (represent)
+    /<stage>                session-level results (identify, validate, diagnose, floors)
+    /stages/<stage>         attrs: config (JSON), input_hash, completed_utc, version
+
+Every write goes to a temporary file in the same folder, which is flushed, fsynced and
+then renamed over the target (``os.replace``), so a crash at any moment leaves either the
+previous archive or the new complete one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+import h5py
+import numpy as np
+
+from ..errors import ArchiveError
+from ..trial import PLATE_UNITS, TimeSeries, Trial
+
+FORMAT_VERSION = "1"
+
+
+# --------------------------------------------------------------------------- atomic files
+@contextlib.contextmanager
+def atomic_path(target: str | os.PathLike, *, suffix: str = "") -> Iterator[Path]:
+    """Yield a temporary path beside ``target``; on success rename it over ``target``.
+
+    The temporary file is removed if the body raises. Parent folders are created.
+    """
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".tmp-{target.name}.", suffix=suffix, dir=target.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        with open(tmp_path, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp_path, target)
+        with contextlib.suppress(OSError):  # make the rename durable where the OS allows
+            dfd = os.open(target.parent, os.O_RDONLY)
+            try:
+                os.fsync(dfd)
+            finally:
+                os.close(dfd)
+    finally:
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+
+def write_text_atomic(target: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``target`` atomically (UTF-8)."""
+    with atomic_path(target) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+
+
+@contextlib.contextmanager
+def create(path: str | os.PathLike, *, force: bool = False) -> Iterator[h5py.File]:
+    """Create a new archive atomically.
+
+    Raises
+    ------
+    ArchiveError
+        If ``path`` exists and ``force`` is false.
+    """
+    path = Path(path)
+    if path.exists() and not force:
+        raise ArchiveError("archive exists; pass --force to replace it", file=str(path))
+    with atomic_path(path, suffix=".h5") as tmp:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format_version"] = FORMAT_VERSION
+            yield f
+
+
+@contextlib.contextmanager
+def update(path: str | os.PathLike) -> Iterator[h5py.File]:
+    """Open an existing archive for modification, atomically.
+
+    The archive is copied to a temporary file, modified there, and renamed over the
+    original only if the body completes.
+
+    Raises
+    ------
+    ArchiveError
+        If the archive does not exist or is not a valid HDF5 file.
+    """
+    path = Path(path)
+    check_archive(path)
+    with atomic_path(path, suffix=".h5") as tmp:
+        shutil.copyfile(path, tmp)
+        with h5py.File(tmp, "r+") as f:
+            yield f
+
+
+@contextlib.contextmanager
+def open_read(path: str | os.PathLike) -> Iterator[h5py.File]:
+    """Open an archive read-only. Raises ArchiveError if missing or invalid."""
+    path = Path(path)
+    check_archive(path)
+    with h5py.File(path, "r") as f:
+        yield f
+
+
+def check_archive(path: Path) -> None:
+    if not path.exists():
+        raise ArchiveError("archive not found (run `pipeline ingest` first)", file=str(path))
+    if not h5py.is_hdf5(path):
+        raise ArchiveError("not an HDF5 archive", file=str(path))
+
+
+# --------------------------------------------------------------------------- dict storage
+def _to_jsonable(obj: Any) -> Any:
+    if isinstance(obj, Mapping):
+        return {str(k): _to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None if np.isnan(obj) else ("inf" if obj > 0 else "-inf")
+    return obj
+
+
+def dumps(obj: Any) -> str:
+    """Canonical JSON (sorted keys) of nested dicts/lists/arrays, used for attrs and hashes."""
+    return json.dumps(_to_jsonable(obj), sort_keys=True, separators=(",", ":"))
+
+
+def replace_group(parent: h5py.Group, name: str) -> h5py.Group:
+    """Delete ``parent[name]`` if present and create it anew (a stage replaces only its own)."""
+    if name in parent:
+        del parent[name]
+    return parent.create_group(name)
+
+
+def write_dict(group: h5py.Group, data: Mapping[str, Any]) -> None:
+    """Store a nested mapping: arrays become datasets, mappings sub-groups, the rest attrs.
+
+    Scalars (numbers, str, bool, None) are attrs; lists of numbers become datasets; other
+    lists (e.g. of dicts) are stored as JSON attrs with the key suffixed ``__json``.
+    """
+    for key, val in data.items():
+        key = str(key)
+        if isinstance(val, Mapping):
+            write_dict(replace_group(group, key), val)
+        elif isinstance(val, np.ndarray) and val.dtype.kind in "fiub":
+            if key in group:
+                del group[key]
+            group.create_dataset(key, data=val)
+        elif isinstance(val, (list, tuple)) and len(val) > 0 and all(
+                isinstance(v, (int, float, np.number)) and not isinstance(v, bool) for v in val):
+            if key in group:
+                del group[key]
+            group.create_dataset(key, data=np.asarray(val, dtype=float))
+        elif val is None:
+            group.attrs[key + "__json"] = "null"
+        elif isinstance(val, (str, bool, int, float, np.number, np.bool_)):
+            group.attrs[key] = val
+        else:
+            group.attrs[key + "__json"] = dumps(val)
+
+
+def read_dict(group: h5py.Group) -> dict[str, Any]:
+    """Inverse of :func:`write_dict` (datasets come back as ndarrays)."""
+    out: dict[str, Any] = {}
+    for key, val in group.attrs.items():
+        if key.endswith("__json"):
+            out[key[: -len("__json")]] = json.loads(val)
+        else:
+            out[key] = val.item() if isinstance(val, np.generic) else val
+    for key, item in group.items():
+        out[key] = read_dict(item) if isinstance(item, h5py.Group) else item[()]
+    return out
+
+
+# --------------------------------------------------------------------------- provenance
+def git_commit() -> str | None:
+    """The package's git commit, if it runs from a checkout (no subprocess if not)."""
+    here = Path(__file__).resolve()
+    for parent in here.parents:
+        head = parent / ".git" / "HEAD"
+        if head.exists():
+            ref = head.read_text().strip()
+            if ref.startswith("ref: "):
+                ref_file = parent / ".git" / ref[5:]
+                if ref_file.exists():
+                    return ref_file.read_text().strip()
+                packed = parent / ".git" / "packed-refs"
+                if packed.exists():
+                    for line in packed.read_text().splitlines():
+                        if line.endswith(ref[5:]):
+                            return line.split()[0]
+                return None
+            return ref
+    return None
+
+
+def provenance(command: list[str] | None = None) -> dict[str, Any]:
+    """Package version, git commit, command line and UTC time of this run."""
+    from .. import __version__
+    import sys
+
+    return {
+        "package_version": __version__,
+        "git_commit": git_commit(),
+        "command": list(sys.argv if command is None else command),
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "python": sys.version.split()[0],
+    }
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def content_hash(*parts: Any) -> str:
+    """SHA-256 of the canonical JSON of ``parts`` (config dicts, input hashes)."""
+    return hashlib.sha256(dumps(list(parts)).encode()).hexdigest()
+
+
+# --------------------------------------------------------------------------- stage records
+def write_stage_record(f: h5py.File, stage: str, *, config: Mapping[str, Any],
+                       input_hash: str, extra: Mapping[str, Any] | None = None) -> None:
+    """Record that ``stage`` completed with ``config`` on inputs hashing to ``input_hash``."""
+    from .. import __version__
+
+    stages = f.require_group("stages")
+    g = replace_group(stages, stage)
+    g.attrs["config"] = dumps(config)
+    g.attrs["input_hash"] = input_hash
+    g.attrs["completed_utc"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    g.attrs["version"] = __version__
+    if extra:
+        write_dict(g, extra)
+
+
+def stage_record(f: h5py.File, stage: str) -> dict[str, Any] | None:
+    """The stored record of ``stage`` or None if it never completed."""
+    if "stages" not in f or stage not in f["stages"]:
+        return None
+    return read_dict(f["stages"][stage])
+
+
+def stage_is_current(f: h5py.File, stage: str, *, config: Mapping[str, Any],
+                     input_hash: str) -> bool:
+    """True if ``stage`` completed with exactly this config and input hash."""
+    rec = stage_record(f, stage)
+    return bool(rec) and rec.get("input_hash") == input_hash and rec.get("config") == dumps(config)
+
+
+def group_hash(g: h5py.Group) -> str:
+    """Content hash of every dataset and attribute under ``g`` (deterministic order)."""
+    h = hashlib.sha256()
+
+    def visit(obj: h5py.Group | h5py.Dataset, name: str) -> None:
+        h.update(name.encode())
+        for k in sorted(obj.attrs):
+            if k == "completed_utc":
+                continue
+            h.update(k.encode())
+            h.update(repr(obj.attrs[k]).encode())
+        if isinstance(obj, h5py.Dataset):
+            h.update(np.ascontiguousarray(obj[()]).tobytes())
+        else:
+            for k in sorted(obj):
+                visit(obj[k], f"{name}/{k}")
+
+    visit(g, g.name)
+    return h.hexdigest()
+
+
+# --------------------------------------------------------------------------- trials
+def _write_series(g: h5py.Group, ts: TimeSeries) -> None:
+    for name, arr in ts.data.items():
+        d = g.create_dataset(name, data=np.asarray(arr, dtype=float))
+        d.attrs["unit"] = ts.units.get(name, "unknown")
+        d.attrs["rate"] = float(ts.rate)
+        d.attrs["starting_time"] = float(ts.time[0]) if ts.n else 0.0
+
+
+def _read_series(g: h5py.Group) -> TimeSeries:
+    data, units = {}, {}
+    rate, start, n = None, 0.0, None
+    for name, d in g.items():
+        data[name] = d[()]
+        units[name] = str(d.attrs["unit"])
+        rate = float(d.attrs["rate"])
+        start = float(d.attrs["starting_time"])
+        n = d.shape[0]
+    if rate is None:
+        raise ArchiveError("empty time series group", field=g.name)
+    time = start + np.arange(n) / rate
+    return TimeSeries(time, data, units, rate)
+
+
+def write_trial(f: h5py.File, trial: Trial, *, manifest_row: Mapping[str, Any]) -> None:
+    """Store a successfully read trial under ``/trials/<id>`` with its raw streams."""
+    g = replace_group(f.require_group("trials"), trial.trial_id)
+    g.attrs["status"] = "read"
+    g.attrs["reason"] = ""
+    g.attrs["manifest_row"] = dumps(manifest_row)
+    g.attrs["info"] = dumps(trial.info)
+    g.attrs["events"] = dumps(trial.events)
+    g.attrs["source"] = str(trial.info.get("source", ""))
+    g.attrs["source_sha256"] = str(trial.info.get("sha256", ""))
+    raw = g.create_group("raw")
+    _write_series(raw.create_group("plate"), trial.plate)
+    if trial.markers is not None:
+        _write_series(raw.create_group("markers"), trial.markers)
+
+
+def write_failed_trial(f: h5py.File, trial_id: str, *, reason: str,
+                       manifest_row: Mapping[str, Any], source: str = "",
+                       source_sha256: str = "") -> None:
+    """Record a trial that could not be read, with its reason (nothing is silently dropped)."""
+    g = replace_group(f.require_group("trials"), trial_id)
+    g.attrs["status"] = "failed"
+    g.attrs["reason"] = reason
+    g.attrs["manifest_row"] = dumps(manifest_row)
+    g.attrs["source"] = source
+    g.attrs["source_sha256"] = source_sha256
+
+
+def trial_ids(f: h5py.File, *, status: str | None = "read") -> list[str]:
+    """Trial ids in manifest order (``status=None`` for all)."""
+    if "trials" not in f:
+        return []
+    order = json.loads(f["session/manifest"].attrs["rows"]) if "session/manifest" in f else []
+    ids = [r["trial_id"] for r in order if r.get("trial_id") in f["trials"]]
+    ids += sorted(set(f["trials"]) - set(ids))
+    return [i for i in ids if status is None or f["trials"][i].attrs["status"] == status]
+
+
+def read_trial(f: h5py.File, trial_id: str) -> Trial:
+    """Load a read trial from the archive as a :class:`Trial`.
+
+    Raises
+    ------
+    ArchiveError
+        If the trial is absent or was recorded as failed.
+    """
+    if "trials" not in f or trial_id not in f["trials"]:
+        raise ArchiveError("no such trial in archive", file=f.filename, trial=trial_id)
+    g = f["trials"][trial_id]
+    if g.attrs["status"] != "read":
+        raise ArchiveError(f"trial failed at ingest: {g.attrs['reason']}", file=f.filename,
+                           trial=trial_id)
+    plate = _read_series(g["raw/plate"])
+    markers = _read_series(g["raw/markers"]) if "raw/markers" in g else None
+    info = json.loads(g.attrs["info"])
+    info["manifest"] = json.loads(g.attrs["manifest_row"])
+    return Trial(trial_id, plate, markers, json.loads(g.attrs["events"]), info)
+
+
+def session_meta(f: h5py.File) -> dict[str, Any]:
+    """The session.toml content stored at ingest."""
+    if "session" not in f:
+        raise ArchiveError("archive has no /session group", file=f.filename)
+    return json.loads(f["session"].attrs["session"])
+
+
+__all__ = [
+    "atomic_path", "write_text_atomic", "create", "update", "open_read", "write_dict",
+    "read_dict", "replace_group", "provenance", "sha256_file", "content_hash", "dumps",
+    "write_stage_record", "stage_record", "stage_is_current", "group_hash", "write_trial",
+    "write_failed_trial", "trial_ids", "read_trial", "session_meta", "PLATE_UNITS",
+]
