@@ -9,7 +9,7 @@ OUT ?= out
 export PIPELINE_PROGRESS ?= 1
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.venv/numba-cache
 
-.PHONY: all setup test run bench sample-data check-diagnosis clean help
+.PHONY: all setup test run bench sample-data check-diagnosis clean help verify
 
 all: run
 
@@ -37,3 +37,65 @@ sample-data: $(STAMP)
 
 clean:
 	rm -rf $(OUT)
+
+# ----------------------------------------------------------------------------- make run
+# One target per stage: the stamp file $(OUT)/.stamps/<stage>, written by the stage itself
+# (`pipeline run --only <stage>` rewrites it whenever the stage ends ran, current or "not
+# available"). Each stamp depends on the session's files (ingest), the package sources of
+# that stage, the previous stage's stamp and the config file, so a second `make run` with
+# nothing changed does nothing, and touching one input reruns only what depends on it
+# (each rerun stage still skips itself inside if its archive inputs are unchanged).
+PIPELINE ?= $(BIN)/pipeline
+CONFIG ?=
+STAMPS := $(OUT)/.stamps
+RUN_ARGS := $(if $(CONFIG),--config $(CONFIG))
+SESSION_FILES := $(shell find $(SESSION) -type f ! -name truth.json ! -name '.*' 2>/dev/null | sort)
+BASE_SRC := pyproject.toml $(CONFIG) $(wildcard pipeline/*.py pipeline/io/archive.py \
+	pipeline/stages/_*.py) pipeline/stages/run.py
+INGEST_SRC := $(filter-out pipeline/io/archive.py pipeline/io/mcaplog.py,$(wildcard pipeline/io/*.py))
+MODEL_SRC := $(shell find pipeline/model -name '*.py' 2>/dev/null | sort)
+stage_src = $(wildcard pipeline/stages/$(1).py)
+stage_cmd = $(PIPELINE) run $(SESSION) --out $(OUT) --only $(1) $(RUN_ARGS)
+
+# Which session and which config file the stamps belong to: each key file is rewritten (at
+# parse time) only when SESSION or CONFIG differ from the last run into this OUT, so
+# switching sessions reruns the session's stages and switching configs reruns all.
+ifneq ($(filter all run verify stage-% $(STAMPS)/%,$(or $(MAKECMDGOALS),all)),)
+set_key = $(shell mkdir -p $(STAMPS) && { test "$$(cat $(STAMPS)/$(1) 2>/dev/null)" = "$(2)" \
+	|| echo "$(2)" > $(STAMPS)/$(1); })
+_keys := $(call set_key,session-key,$(abspath $(SESSION)))$(call set_key,config-key,$(if \
+	$(CONFIG),$(abspath $(CONFIG)),defaults))
+endif
+
+run: $(STAMPS)/export $(STAMPS)/report
+
+stage-%: $(STAMPS)/%
+	@:
+
+$(STAMPS)/ingest: $(STAMP) $(STAMPS)/session-key $(STAMPS)/config-key $(BASE_SRC) $(INGEST_SRC) $(call stage_src,ingest) \
+		$(SESSION_FILES)
+	$(call stage_cmd,ingest)
+$(STAMPS)/screen: $(STAMPS)/ingest $(call stage_src,screen)
+	$(call stage_cmd,screen)
+$(STAMPS)/peaks: $(STAMPS)/screen $(call stage_src,peaks)
+	$(call stage_cmd,peaks)
+$(STAMPS)/represent: $(STAMPS)/peaks $(call stage_src,represent)
+	$(call stage_cmd,represent)
+$(STAMPS)/identify: $(STAMPS)/represent $(call stage_src,identify) $(MODEL_SRC)
+	$(call stage_cmd,identify)
+$(STAMPS)/validate: $(STAMPS)/identify $(call stage_src,validate) $(MODEL_SRC)
+	$(call stage_cmd,validate)
+# validate and diagnose both rewrite archive.h5: the order-only prerequisite keeps them from
+# running at the same time under make -j without making diagnose depend on validate.
+$(STAMPS)/diagnose: $(STAMPS)/identify $(call stage_src,diagnose) $(MODEL_SRC) | $(STAMPS)/validate
+	$(call stage_cmd,diagnose)
+$(STAMPS)/floors: $(STAMP) $(STAMPS)/config-key $(BASE_SRC) $(call stage_src,floors) $(MODEL_SRC)
+	$(call stage_cmd,floors)
+$(STAMPS)/export: $(STAMPS)/validate $(STAMPS)/diagnose $(call stage_src,export) \
+		pipeline/io/mcaplog.py $(wildcard schemas/mcap/*.json)
+	$(call stage_cmd,export)
+$(STAMPS)/report: $(STAMPS)/validate $(STAMPS)/diagnose $(STAMPS)/floors $(call stage_src,report)
+	$(call stage_cmd,report)
+
+verify: $(STAMPS)/report
+	$(PIPELINE) verify $(OUT)/archive.h5

@@ -77,3 +77,398 @@ def main(version: Optional[bool] = typer.Option(None, "--version", callback=_ver
 
 
 # Stage commands are added below, one section per stage.
+
+
+# --------------------------------------------------------------------------- ingest
+@app.command("ingest")
+@guarded
+def ingest_cmd(session: Path = typer.Argument(..., help="Session folder (session.toml, "
+                                              "manifest.csv, trial files)."),
+               out: Path = typer.Option(..., "--out", help="Archive to write (.h5)."),
+               config: Optional[Path] = typer.Option(None, "--config", help="TOML config file."),
+               force: bool = typer.Option(False, "--force", help="Replace an existing archive."),
+               as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+               ) -> None:
+    """Read every trial of a session into a new HDF5 archive (failed trials kept with why)."""
+    from . import config as cfgmod
+    from .stages import ingest
+
+    emit(ingest.run(session, out=out, config=cfgmod.load(config).ingest, force=force),
+         as_json=as_json, text=ingest.text)
+
+
+# --------------------------------------------------------------------------- synth
+def _parse_repetitions(text: Optional[str]) -> Any:
+    """'small' | 'N' | 'MAIN,OTHER' | 'T01=5,T02=50,...' -> generate()'s repetitions."""
+    if text is None:
+        return None
+    t = text.strip()
+    try:
+        if t.lower() == "small":
+            return "small"
+        if "=" in t:
+            out = {}
+            for part in t.split(","):
+                k, _, v = part.partition("=")
+                out[k.strip()] = int(v)
+            return out
+        parts = [int(x) for x in t.split(",")]
+    except ValueError:
+        raise ConfigError(f"--repetitions {text!r}: expected 'small', N, 'N_T02_T04,N_OTHER' or "
+                          "'T01=5,T02=50,...'", field="--repetitions") from None
+    if len(parts) == 1:
+        return parts[0]
+    if len(parts) == 2:
+        return tuple(parts)
+    raise ConfigError(f"--repetitions {text!r}: give one or two numbers", field="--repetitions")
+
+
+@app.command("synth")
+@guarded
+def synth_cmd(out: Path = typer.Option(..., "--out", help="Session folder to write."),
+              seed: int = typer.Option(2017, "--seed", help="Random seed (same seed, same "
+                                       "bytes)."),
+              effect: Optional[list[str]] = typer.Option(
+                  None, "--effect", help="NAME[=STRENGTH] (strength a number or weak/clear; "
+                  "default clear); repeatable. 'none' for no effect but the plate's dynamics; "
+                  "plate_dynamics=0 for a rigid surface. Without --effect: the sample set "
+                  "(bilinear_body, plate_parameters)."),
+              repetitions: Optional[str] = typer.Option(
+                  None, "--repetitions", help="'small' (6/3), N, 'N_T02_T04,N_OTHER' or "
+                  "'T01=5,T02=50,...' (default 50 at T02/T04, 8 elsewhere)."),
+              fmt: str = typer.Option("c3d", "--format", help="c3d or csv (plate CSV + Nexus "
+                                      "trajectories CSV)."),
+              force: bool = typer.Option(False, "--force", help="Replace an existing folder."),
+              as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+              ) -> None:
+    """Generate a synthetic lab session (paper §2) with a known, withheld truth.json."""
+    from . import synth
+
+    effects: Optional[dict[str, str]] = None
+    if effect:
+        effects = {}
+        for item in effect:
+            name, sep, strength = item.partition("=")
+            name = name.strip()
+            if name.lower() == "none":
+                continue
+            effects[name] = strength.strip() if sep else "clear"
+    path = synth.generate(out, seed=seed, effects=effects,
+                          repetitions=_parse_repetitions(repetitions), fmt=fmt, force=force)
+    emit(synth.summary(path), as_json=as_json)
+
+
+# --------------------------------------------------------------------------- run (whole pipeline)
+@app.command("run")
+@guarded
+def run_cmd(session: Path = typer.Argument(..., help="Session folder."),
+            out: Path = typer.Option(..., "--out", help="Output folder (archive.h5, "
+                                     "floors.h5, session.mcap, report/)."),
+            from_stage: Optional[str] = typer.Option(None, "--from",
+                                                     help="Run from this stage on."),
+            only: Optional[str] = typer.Option(None, "--only", help="Run only this stage."),
+            config: Optional[Path] = typer.Option(None, "--config", help="TOML config file."),
+            force: bool = typer.Option(False, "--force", help="Rerun even if current."),
+            as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+            ) -> None:
+    """Run every stage in order (ingest ... report); unchanged stages are skipped."""
+    from . import config as cfgmod
+    from .stages import run as runmod
+
+    result = runmod.run(session, out=out, config=cfgmod.load(config), from_stage=from_stage,
+                        only=only, force=force)
+    emit(result, as_json=as_json, text=runmod.text)
+    if not result["ok"]:
+        raise typer.Exit(1)
+
+
+# --------------------------------------------------------------------------- export-mcap
+@app.command("export-mcap")
+@guarded
+def export_mcap_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+                    out: Path = typer.Option(..., "--out", help="MCAP file to write."),
+                    config: Optional[Path] = typer.Option(None, "--config",
+                                                          help="TOML config file."),
+                    force: bool = typer.Option(False, "--force", help="Rewrite even if current."),
+                    as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+                    ) -> None:
+    """Write the session as an MCAP log (plate, markers, models, residual) for Foxglove."""
+    from . import config as cfgmod
+    from .stages import export
+
+    emit(export.run(archive, out=out, config=cfgmod.load(config).export, force=force),
+         as_json=as_json)
+
+
+# --------------------------------------------------------------------------- report
+@app.command("report")
+@guarded
+def report_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+               out: Path = typer.Option(..., "--out", help="Report folder (index.html)."),
+               floors: Optional[Path] = typer.Option(None, "--floors",
+                                                     help="Floors archive to include."),
+               config: Optional[Path] = typer.Option(None, "--config", help="TOML config file."),
+               force: bool = typer.Option(False, "--force", help="Rewrite even if current."),
+               as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+               ) -> None:
+    """Write a self-contained HTML report of the session (figures, tables, provenance)."""
+    from . import config as cfgmod
+    from .stages import report
+
+    emit(report.run(archive, out=out, config=cfgmod.load(config).report, floors=floors,
+                    force=force), as_json=as_json)
+
+
+# --------------------------------------------------------------------------- verify
+@app.command("verify")
+@guarded
+def verify_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+               session: Optional[Path] = typer.Option(
+                   None, "--session", help="Session folder (default: the one recorded)."),
+               as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+               ) -> None:
+    """Re-derive every stage from the raw inputs and compare with the archive."""
+    from .stages import verify
+
+    result = verify.run(archive, session=session)
+    emit(result, as_json=as_json, text=verify.text)
+    if not result["ok"]:
+        raise typer.Exit(1)
+
+
+# --------------------------------------------------------------------------- floors
+floors_app = typer.Typer(add_completion=False, invoke_without_command=True,
+                         help="Falls on floors: the impact peak error of a rigid-floor model "
+                              "(paper §5, Fig. 9).")
+app.add_typer(floors_app, name="floors")
+
+
+@floors_app.callback(invoke_without_command=True)
+@guarded
+def floors_cmd(ctx: typer.Context,
+               config: Optional[Path] = typer.Option(None, "--config", help="TOML config file "
+                                                     "([floors] section: grids, dt, windows)."),
+               out: Path = typer.Option(Path("out/floors.h5"), "--out",
+                                        help="HDF5 archive to write (its own file; an existing "
+                                             "archive gets its /floors group replaced)."),
+               figures: Optional[Path] = typer.Option(
+                   None, "--figures", help="Folder for the Fig. 9 PNGs "
+                                           "(default: floors_figures/ beside the archive)."),
+               report: Optional[Path] = typer.Option(
+                   None, "--report", help="Also write the reproduction notes (Markdown) here."),
+               scheduler: Optional[str] = typer.Option(
+                   None, "--scheduler", help="Distribute over dask: 'local' (LocalCluster) or "
+                                             "a scheduler address tcp://HOST:PORT."),
+               force: bool = typer.Option(False, "--force", help="Rerun even if current."),
+               as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+               ) -> None:
+    """Run the six sweeps of paper Fig. 9 (a-f) and store them (``floors case`` for one)."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from .stages import floors
+
+    cfg = floors.load_config(config)
+    emit(floors.run(out, config=cfg, force=force, scheduler=scheduler, figures_dir=figures,
+                    report=report), as_json=as_json, text=floors.text)
+
+
+@floors_app.command("case")
+@guarded
+def floors_case_cmd(human_mass: float = typer.Option(..., "--human-mass", help="Human mass, kg."),
+                    human_freq: float = typer.Option(..., "--human-freq",
+                                                     help="Human natural frequency, Hz."),
+                    human_zeta: float = typer.Option(..., "--human-zeta",
+                                                     help="Human damping ratio (0.1 = 10 %)."),
+                    floor_mass: float = typer.Option(..., "--floor-mass", help="Floor mass, kg."),
+                    floor_freq: float = typer.Option(..., "--floor-freq",
+                                                     help="Floor natural frequency, Hz."),
+                    floor_zeta: float = typer.Option(..., "--floor-zeta",
+                                                     help="Floor damping ratio (0.01 = 1 %)."),
+                    height: Optional[float] = typer.Option(None, "--height",
+                                                           help="Fall height, m (default 0.5)."),
+                    dt: Optional[float] = typer.Option(None, "--dt", help="Time step, s."),
+                    coupling: Optional[str] = typer.Option(
+                        None, "--coupling", help="'monolithic' or 'staggered'."),
+                    config: Optional[Path] = typer.Option(None, "--config",
+                                                          help="TOML config file."),
+                    as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+                    ) -> None:
+    """One what-if case: interactive and rigid-ground peaks (N) and the IPE (%)."""
+    from .stages import floors
+
+    over = {k: v for k, v in (("height_m", height), ("dt", dt), ("coupling", coupling))
+            if v is not None}
+    emit(floors.case(human_mass_kg=human_mass, human_freq_hz=human_freq, human_zeta=human_zeta,
+                     floor_mass_kg=floor_mass, floor_freq_hz=floor_freq, floor_zeta=floor_zeta,
+                     config=floors.load_config(config), **over),
+         as_json=as_json, text=floors.case_text)
+
+
+# --------------------------------------------------------------------------- identify
+@app.command("identify")
+@guarded
+def identify_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+                 model: str = typer.Option(..., "--model", help="'linear' or 'bilinear' "
+                                           "(bilinear needs the linear result first)."),
+                 scheduler: Optional[str] = typer.Option(
+                     None, "--scheduler", help="Distribute over dask: 'local' (LocalCluster) "
+                                               "or a scheduler address tcp://HOST:PORT."),
+                 config: Optional[Path] = typer.Option(None, "--config",
+                                                       help="TOML config file."),
+                 force: bool = typer.Option(False, "--force", help="Rerun even if current."),
+                 as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+                 ) -> None:
+    """Identify the child model on the identification test (paper §4, eq. 7)."""
+    from . import config as cfgmod
+    from .stages import identify
+
+    emit(identify.run(archive, config=cfgmod.load(config).identify, model=model, force=force,
+                      scheduler=scheduler), as_json=as_json)
+
+
+# --------------------------------------------------------------------------- validate
+@app.command("validate")
+@guarded
+def validate_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+                 reproduction: Optional[Path] = typer.Option(
+                     None, "--reproduction", help="Also write the reproduction report "
+                                                  "(Markdown) to this file."),
+                 figures: Optional[Path] = typer.Option(
+                     None, "--figures", help="Also draw paper Figs. 5-8 (PNG) into this folder."),
+                 config: Optional[Path] = typer.Option(None, "--config",
+                                                       help="TOML config file."),
+                 force: bool = typer.Option(False, "--force", help="Rerun even if current."),
+                 as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+                 ) -> None:
+    """Validate the identified models on every drop height (paper §4, Figs. 5-8)."""
+    from . import config as cfgmod
+    from .stages import validate
+
+    emit(validate.run(archive, config=cfgmod.load(config).validate, force=force,
+                      reproduction_out=reproduction, figures_out=figures), as_json=as_json)
+
+
+# --------------------------------------------------------------------------- screen
+@app.command("screen")
+@guarded
+def screen_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+               config: Optional[Path] = typer.Option(None, "--config", help="TOML config file."),
+               force: bool = typer.Option(False, "--force", help="Rerun even if current."),
+               as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+               ) -> None:
+    """Screen trials: impact instant, impact angle, limb contact (paper §2)."""
+    from . import config as cfgmod
+    from .stages import screen
+
+    emit(screen.run(archive, config=cfgmod.load(config).screen, force=force),
+         as_json=as_json, text=screen.text)
+
+
+# --------------------------------------------------------------------------- peaks
+@app.command("peaks")
+@guarded
+def peaks_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+              truth: Optional[Path] = typer.Option(
+                  None, "--truth", help="A synthetic session's truth.json: also report bias "
+                                        "and spread of both estimates against the true peaks."),
+              config: Optional[Path] = typer.Option(None, "--config", help="TOML config file."),
+              force: bool = typer.Option(False, "--force", help="Rerun even if current."),
+              as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+              ) -> None:
+    """Points A-D and peak impact force per accepted trial; Table 1 per test (paper §2)."""
+    from . import config as cfgmod
+    from .errors import InputError
+    from .stages import peaks
+
+    cfg = cfgmod.load(config)
+    result = peaks.run(archive, config=cfg.peaks, screen_config=None, force=force)
+    if truth is not None:
+        try:
+            data = json.loads(truth.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as exc:
+            raise InputError(f"not valid JSON: {exc}", file=str(truth)) from None
+        try:
+            result["truth"] = peaks.compare_truth(result, data)
+        except InputError as exc:
+            raise InputError(exc.detail, file=str(truth), field=exc.field) from None
+    emit(result, as_json=as_json, text=peaks.text)
+
+
+# --------------------------------------------------------------------------- represent
+@app.command("represent")
+@guarded
+def represent_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+                  config: Optional[Path] = typer.Option(None, "--config",
+                                                        help="TOML config file."),
+                  force: bool = typer.Option(False, "--force", help="Rerun even if current."),
+                  as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+                  ) -> None:
+    """Average, envelope and representative trial per test (paper §2, Fig. 2)."""
+    from . import config as cfgmod
+    from .stages import represent
+
+    emit(represent.run(archive, config=cfgmod.load(config).represent, force=force),
+         as_json=as_json, text=represent.text)
+
+
+# --------------------------------------------------------------------------- figures
+@app.command("figures")
+@guarded
+def figures_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+                out: Path = typer.Option(..., "--out", help="Folder for the PNG files."),
+                trial: Optional[str] = typer.Option(None, "--trial",
+                                                    help="Trial of Fig. 1 (default: a "
+                                                         "representative trial)."),
+                as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+                ) -> None:
+    """Draw paper Fig. 1 (impact phases, polynomial) and Fig. 2 (envelopes) as PNG."""
+    from .stages import figures
+
+    emit(figures.run(archive, out=out, trial=trial), as_json=as_json)
+
+
+# --------------------------------------------------------------------------- simulate
+@app.command("simulate")
+@guarded
+def simulate_cmd(
+        height: float = typer.Option(..., "--height", help="Drop height in m (v0 = sqrt(2 g h))."),
+        mass: float = typer.Option(..., "--mass", help="Child model mass in kg."),
+        freq: float = typer.Option(..., "--freq", help="Child natural frequency in Hz."),
+        zeta: float = typer.Option(..., "--zeta", help="Child damping ratio, 0 <= zeta < 1."),
+        surface: str = typer.Option("plate", "--surface", help="plate | rigid | floor."),
+        surface_mass: Optional[float] = typer.Option(None, "--surface-mass",
+                                                     help="Surface mass in kg (plate: 15)."),
+        surface_freq: Optional[float] = typer.Option(None, "--surface-freq",
+                                                     help="Surface frequency in Hz (plate: 370)."),
+        surface_zeta: Optional[float] = typer.Option(None, "--surface-zeta",
+                                                     help="Surface damping ratio (plate: 0.01)."),
+        body: str = typer.Option("linear", "--body", help="linear | bilinear."),
+        x_bl: Optional[float] = typer.Option(None, "--x-bl", help="Bilinear break, m."),
+        v_bl: Optional[float] = typer.Option(None, "--v-bl", help="Bilinear break, m/s."),
+        alpha_k: Optional[float] = typer.Option(None, "--alpha-k", help="k2 / k1."),
+        alpha_c: Optional[float] = typer.Option(None, "--alpha-c", help="c2 / c1."),
+        coupling: Optional[str] = typer.Option(None, "--coupling",
+                                               help="monolithic | staggered (config default)."),
+        damper: str = typer.Option("clip", "--damper", help="clip (never pulls) | paper."),
+        dt: Optional[float] = typer.Option(None, "--dt", help="Time step in s."),
+        duration: Optional[float] = typer.Option(None, "--duration",
+                                                 help="Simulated time after contact, s."),
+        out: Optional[Path] = typer.Option(None, "--out", help="Write the history (.h5|.csv)."),
+        config: Optional[Path] = typer.Option(None, "--config", help="Config TOML."),
+        as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")) -> None:
+    """Simulate one fall with the contact model (paper §3) and its rigid-ground twin."""
+    import dataclasses
+
+    from . import config as cfgmod
+    from .stages import simulate as stage
+
+    cfg = cfgmod.load(config).simulate
+    over = {k: v for k, v in dict(coupling=coupling, dt=dt, duration=duration).items()
+            if v is not None}
+    if over:
+        cfg = dataclasses.replace(cfg, **over)
+    opts = stage.SimulateOptions(height=height, mass=mass, freq=freq, zeta=zeta, surface=surface,
+                                 surface_mass=surface_mass, surface_freq=surface_freq,
+                                 surface_zeta=surface_zeta, body=body, x_bl=x_bl, v_bl=v_bl,
+                                 alpha_k=alpha_k, alpha_c=alpha_c, damper=damper)
+    emit(stage.run(opts, config=cfg, out=out), as_json=as_json)

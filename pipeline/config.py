@@ -45,6 +45,12 @@ class IngestConfig:
     """A plate channel sitting at its extreme value for this many samples is 'clipped'."""
     max_nan_run_s: float = 0.0
     """Longest NaN run allowed in the plate's vertical force, in s (0: none allowed)."""
+    cop_min_fz_n: float = 2.0
+    """Centre of pressure is masked (NaN) where |Fz| is below this, in N (the 0.35 kg
+    dummy weighs 3.4 N, so the threshold sits below its static load and above plate noise)."""
+    saturation_min_ratio: float = 50.0
+    """A pinned run counts as clipping only if its distance from the channel's median is
+    this many robust noise standard deviations (so quiet channels at a few LSB never do)."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +67,21 @@ class ScreenConfig:
     """Onset threshold: this many baseline noise standard deviations above the baseline."""
     baseline_s: float = 0.1
     """Length of the pre-impact baseline window used to measure noise, in s."""
+    edge_order: int = 2
+    """Order of the rising-edge polynomial back-extrapolated to the baseline (fallback onset)."""
+    edge_samples: int = 3
+    """Samples above the noise band used for the rising-edge fit."""
+    pulse_max_rms_frac: float = 0.05
+    """Use the pulse fit's t0 as impact instant if its residual RMS is below this fraction
+    of the sampled peak (else the rising-edge estimate)."""
+    rise_frac: float = 0.05
+    """Plate limb evidence: smoothed force after D above this fraction of the head peak
+    (also the load above which the COP is trusted)."""
+    cop_jump_m: float = 0.05
+    """Plate limb evidence: COP farther than this from the head's COP, in m."""
+    limb_plate_rule: str = "both"
+    """When the plate alone rejects for limb contact: 'both' (second rise and COP jump),
+    'either', or 'none' (markers only). Markers touching the plate always reject."""
 
 
 @dataclass(frozen=True)
@@ -69,6 +90,19 @@ class PeaksConfig:
 
     poly_order: int = 6
     """Order of the polynomial fitted to the impulse maxima (paper: 6)."""
+    poly_samples: str = "all"
+    """Samples fitted by the polynomial: 'all' (every sample from A's to D's, both
+    included) or 'upper' (interior local minima dropped)."""
+    pulse_post_s: float = 0.002
+    """The pulse-model fit also uses this much signal after D (plate ringing), in s."""
+    fit_plate_frequency: bool = True
+    """Fit the plate frequency in the pulse model (start: session.toml's datasheet value)."""
+    fit_plate_damping: bool = True
+    """Fit the plate damping ratio in the pulse model (start: the datasheet value)."""
+    bootstrap_n: int = 32
+    """Re-samplings of the fitted pulse used for the polynomial estimate's spread."""
+    seed: int = 2017
+    """Seed of that parametric bootstrap."""
 
 
 @dataclass(frozen=True)
@@ -79,6 +113,9 @@ class RepresentConfig:
     """Length of the aligned window after impact used for averaging, in s."""
     pre_s: float = 0.005
     """Time kept before the impact instant, in s."""
+    interpolation: str = "sinc"
+    """How trials are resampled onto the common grid: 'sinc' (band-limited, Hann-windowed),
+    'cubic' (spline) or 'linear'."""
 
 
 @dataclass(frozen=True)
@@ -88,16 +125,50 @@ class IdentifyConfig:
     identification_test: str = "T02"
     window_s: float = 0.010
     """Cost window after impact start, in s (paper: the first 10 ms, 10 samples at 1 kHz)."""
+    baseline_s: float = 0.1
+    """Pre-impact stretch whose mean force is the tare, in s."""
+    baseline_guard_s: float = 0.002
+    """Gap between the end of the tare stretch and the impact instant, in s."""
     mass_range_frac: tuple[float, float] = (0.25, 1.0)
+    """Child mass range as fractions of the dummy mass (session.toml [dummy] mass_kg)."""
     freq_range_hz: tuple[float, float] = (5.0, 200.0)
     zeta_range: tuple[float, float] = (0.01, 0.70)
     mass_step_frac: float = 0.01
     freq_step_hz: float = 1.0
     zeta_step: float = 0.01
+    x_bl_range_frac: tuple[float, float] = (0.25, 0.75)
+    """Bilinear stiffness break point as fractions of the linear model's x_max."""
+    v_bl_range_frac: tuple[float, float] = (0.25, 0.75)
+    """Bilinear damping break point as fractions of the linear model's v_max."""
+    alpha_k_range: tuple[float, float] = (0.25, 5.0)
+    alpha_c_range: tuple[float, float] = (0.25, 5.0)
     dt: float = 1e-5
     coupling: str = "staggered"
     """The paper's agent-based scheme by default; 'monolithic' also available."""
+    g: float = 9.81
+    """Gravitational acceleration in m/s^2 (impact velocity sqrt(2 g h))."""
     seed: int = 20170101
+    """Seed of the first bilinear restart (restart i uses seed + i)."""
+    bilinear_restarts: int = 4
+    """Independent differential-evolution restarts on the identification trial."""
+    bilinear_popsize: int = 20
+    """Population per restart = popsize x 7 parameters."""
+    bilinear_maxiter: int = 300
+    fit_time_offset: bool = False
+    """Also fit a shift of the impact instant in the local refinement (the reported
+    parameters then come from that fit; the effect is reported either way)."""
+    time_offset_bound_s: float = 0.0005
+    """Bound of the fitted impact-time shift, in s (half a 1 kHz sample)."""
+    repetitions: bool = True
+    """Identify on every accepted repetition of the test too (spread, correlations)."""
+    rep_mass_step_frac: float = 0.04
+    """Coarser linear grid used per repetition (then refined locally)."""
+    rep_freq_step_hz: float = 4.0
+    rep_zeta_step: float = 0.04
+    rep_bilinear_popsize: int = 6
+    rep_bilinear_maxiter: int = 60
+    chunk_size: int = 65536
+    """Parameter sets per unit of work (identical chunks locally and on a cluster)."""
 
 
 @dataclass(frozen=True)
@@ -106,24 +177,139 @@ class ValidateConfig:
 
     window_s: float = 0.015
     """NRMSE window after impact start, in s."""
+    duration_s: float = 0.030
+    """Simulated time after first contact for the time histories, in s."""
+    history_step_s: float = 1e-4
+    """Spacing of the stored (decimated) simulated time histories, in s."""
 
 
 @dataclass(frozen=True)
 class DiagnoseConfig:
-    """Sim-to-real gap diagnosis."""
+    """Sim-to-real gap diagnosis (``pipeline diagnose``; see pipeline/stages/diagnose.py)."""
 
     baseline: str = "linear"
+    """Model the gap is measured against: 'rigid', 'linear' or 'bilinear'."""
     max_effects: int = 3
+    """Forward selection stops after this many effects at the latest."""
     seed: int = 7
+    """Seed of the global searches and of the held-out subset draw."""
+    fit_window_s: float = 0.020
+    """Samples after the impact start the models are fitted on (identification trial), in s.
+    Longer than identify's 10 ms so that the plate oscillation after D is in the fit."""
+    eval_window_s: float = 0.025
+    """Samples after the impact start the gap is measured on (every trial), in s."""
+    pre_s: float = 0.003
+    """Samples before the impact start included in the gap (phase 'before A'), in s."""
+    noise_s: float = 0.080
+    """Pre-impact stretch (ending ``noise_guard_s`` before impact) giving tare and noise."""
+    noise_guard_s: float = 0.002
+    ident_trials: int = 5
+    """Identification data: the identification test's representative trial plus the
+    accepted repetitions closest to the test's average, this many in all (1: the
+    representative only, as identify)."""
+    heldout_per_test: int = 8
+    """Held-out trials drawn per drop height (0: all accepted ones not used to fit)."""
+    dt: float = 1e-5
+    """Kernel time step in s."""
+    coupling: str = "monolithic"
+    """Time stepping of the fitted models ('monolithic' keeps the staggered scheme's
+    one-step lag out of the gap)."""
+    z: float = 3.0
+    """Significance (in noise standard deviations) of a held-out shrink and of a gap."""
+    min_shrink_pct: float = 5.0
+    """Smallest held-out shrink worth naming an effect for, in percent."""
+    popsize: int = 12
+    """Differential evolution population per coordinate."""
+    maxiter: int = 60
+    """Differential evolution generations per fit."""
+    refine_maxiter: int = 400
+    """Nelder-Mead iterations of the local refinement per fit."""
+    effect_modules: list[str] = field(default_factory=list)
+    """Extra importable modules registering user effects (pipeline.model.effects)."""
+
+
+def _steps(start: float, stop: float, step: float) -> list[float]:
+    """Evenly spaced grid ``start, start+step, ..., stop`` (inclusive), as floats."""
+    n = int(round((stop - start) / step))
+    return [float(start + i * step) for i in range(n + 1)]
 
 
 @dataclass(frozen=True)
 class FloorsConfig:
-    """The paper's parametric study of falls on floors (paper §5, Fig. 9)."""
+    """The paper's parametric study of falls on floors (paper §5, Fig. 9).
+
+    Six sweeps, each over the human grid (mass x frequency) and one swept parameter:
+    (a, b) human damping ratio, (c, d) floor mass, (e, f) floor frequency, for the
+    lightweight building floor (a, c, e) and the raised floor (b, d, f). Checked by
+    :func:`pipeline.stages.floors.validate`.
+    """
 
     height_m: float = 0.5
+    """Fall height in m; impact velocity sqrt(2 g h)."""
     dt: float = 2e-5
+    """Integration time step in s."""
     coupling: str = "monolithic"
+    """'monolithic' (coupled 2-DOF Newmark) or 'staggered' (the paper's ABM)."""
+    g: float = 9.81
+    """Gravitational acceleration in m/s^2."""
+    human_mass_kg: list[float] = field(default_factory=lambda: [3.0] + _steps(10, 100, 10))
+    """Human model masses in kg (paper: 3-100 kg, 10 kg interval; here 3, 10, 20, ..., 100)."""
+    human_freq_hz: list[float] = field(default_factory=lambda: _steps(5, 100, 5))
+    """Human model natural frequencies in Hz (paper: 5-100 Hz, 5 Hz interval)."""
+    human_zeta: list[float] = field(default_factory=lambda: [0.05, 0.10, 0.20, 0.30])
+    """Human damping ratios of sweeps (a, b) (paper: 5, 10, 20, 30 %)."""
+    human_zeta_fixed: float = 0.10
+    """Human damping ratio of sweeps (c)-(f) (paper: 10 %)."""
+    building_floor: tuple[float, float, float] = (3500.0, 10.0, 0.01)
+    """Lightweight building floor: mass kg, natural frequency Hz, damping ratio."""
+    raised_floor: tuple[float, float, float] = (500.0, 20.0, 0.01)
+    """Raised floor: mass kg, natural frequency Hz, damping ratio."""
+    building_mass_sweep_kg: list[float] = field(default_factory=lambda: _steps(1000, 8000, 1000))
+    """Sweep (c): building floor masses in kg (paper: 1000-8000 kg)."""
+    raised_mass_sweep_kg: list[float] = field(default_factory=lambda: _steps(100, 1000, 100))
+    """Sweep (d): raised floor masses in kg (paper: 100-1000 kg)."""
+    building_freq_sweep_hz: list[float] = field(default_factory=lambda: _steps(5, 40, 5))
+    """Sweep (e): building floor natural frequencies in Hz (paper: 5-40 Hz)."""
+    raised_freq_sweep_hz: list[float] = field(default_factory=lambda: _steps(5, 40, 5))
+    """Sweep (f): raised floor natural frequencies in Hz (paper: 5-40 Hz)."""
+    window_periods: float = 1.0
+    """First simulated window per case, in periods of the human's natural frequency."""
+    min_window_s: float = 0.005
+    """Shortest simulated window in s."""
+    max_window_s: float = 2.0
+    """Longest window in s; the window doubles up to this until the contact has ended."""
+    chunk_size: int = 2048
+    """Parameter sets per kernel call (and per dask task with --scheduler)."""
+    evidence: bool = True
+    """Also rerun the sweeps with the other coupling schemes / time steps below."""
+    evidence_couplings: list[str] = field(default_factory=lambda: ["monolithic", "staggered"])
+    """Coupling schemes of the evidence reruns."""
+    evidence_dt: list[float] = field(default_factory=lambda: [1e-5, 2e-5, 1e-4, 2e-4])
+    """Time steps (s) of the evidence reruns."""
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    """The MCAP log of a session (``pipeline export-mcap``)."""
+
+    markers: bool = True
+    """Write one marker message per motion-capture frame."""
+    trial_gap_s: float = 1.0
+    """Gap in s between consecutive trials on the log's time axis (trials never overlap)."""
+    sim_dt: float = 1e-5
+    """Time step in s of the model simulations written for representative trials."""
+    compression: str = "zstd"
+    """Chunk compression: 'zstd', 'lz4' or 'none'."""
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    """The HTML report (``pipeline report``)."""
+
+    dpi: int = 90
+    """Resolution of the PNG figures."""
+    max_trials_table: int = 400
+    """At most this many rows in the per-trial screening table."""
 
 
 @dataclass(frozen=True)
@@ -139,6 +325,8 @@ class Config:
     validate: ValidateConfig = field(default_factory=ValidateConfig)
     diagnose: DiagnoseConfig = field(default_factory=DiagnoseConfig)
     floors: FloorsConfig = field(default_factory=FloorsConfig)
+    export: ExportConfig = field(default_factory=ExportConfig)
+    report: ReportConfig = field(default_factory=ReportConfig)
 
 
 def _suggest(name: str, options: list[str]) -> str:

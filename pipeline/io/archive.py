@@ -353,7 +353,9 @@ def trial_ids(f: h5py.File, *, status: str | None = "read") -> list[str]:
     if "trials" not in f:
         return []
     order = json.loads(f["session/manifest"].attrs["rows"]) if "session/manifest" in f else []
-    ids = [r["trial_id"] for r in order if r.get("trial_id") in f["trials"]]
+    # dict.fromkeys: a duplicated manifest id is listed once (its repeat is stored by
+    # ingest as a failed '<id>__row<line>' group, picked up below)
+    ids = list(dict.fromkeys(r["trial_id"] for r in order if r.get("trial_id") in f["trials"]))
     ids += sorted(set(f["trials"]) - set(ids))
     return [i for i in ids if status is None or f["trials"][i].attrs["status"] == status]
 

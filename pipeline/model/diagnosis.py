@@ -1,0 +1,706 @@
+"""The sim-to-real gap diagnosis as pure computation (no I/O): fit, locate, rank, select.
+
+Inputs are :class:`TrialData` (tared measured plate force at the sample instants, relative
+to each trial's sub-sample impact instant, with the A/B/D instants of the peaks stage) and a
+:class:`~pipeline.model.effects.ModelContext`; the stage ``pipeline.stages.diagnose`` builds
+them from the archive. Everything here is SI (N, s, m, kg).
+
+Procedure (see also the README section "diagnose")
+----------------------------------------------------
+1. **Fit** a model (:class:`~pipeline.model.effects.ModelSpec`) on the identification data
+   (the identification test's representative trial): residual sum of squares between the
+   measured and simulated plate force at the samples in ``(0, fit_window]`` after impact;
+   a global search (differential evolution, :func:`pipeline.model.identification.
+   population_search`, seeded with the previous model's optimum nested in the augmented
+   space) and a bounded Nelder-Mead refinement (:func:`pipeline.model.identification.
+   refine`). Simulations run on the batched kernel.
+2. **Locate** the gap of the baseline on every accepted trial: residual energy per phase,
+   band and height, against the pre-impact noise floor; ISO/TS 18571-style scores; the
+   Ljung-Box whiteness test (:mod:`pipeline.model.residuals`).
+3. **Rank** every applicable registered effect: refit baseline + effect on the
+   identification data, measure the gap on the *held-out* trials (other heights and
+   repetitions, never the identification trial), the shrink, where it happened, AIC/BIC.
+4. **Select** forward: add the best effect if its held-out shrink is beyond what noise
+   explains (:func:`pipeline.model.residuals.noise_explains_shrink`, ``z`` sigma), at least
+   ``min_shrink_pct`` and the gap before it exceeds noise
+   (:func:`pipeline.model.residuals.gap_exceeds_noise`); re-identify and repeat.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from ..errors import ModelError
+from . import effects as fx
+from . import identification as ident
+from . import residuals as res
+
+# --------------------------------------------------------------------------- data
+
+
+@dataclass(frozen=True)
+class TrialData:
+    """One accepted trial, ready for the model.
+
+    Attributes
+    ----------
+    trial_id, test : str
+    height : float
+        Drop height in m (manifest ``drop_height_m``).
+    t : ndarray
+        Sample instants relative to the trial's impact instant (s), from ``-pre`` to the
+        end of the evaluation window.
+    measured : ndarray
+        Tared vertical plate force at ``t`` (N, compression positive).
+    t_A, t_B, t_D : float
+        Impact start, main peak and end of restitution relative to the impact (s).
+    noise : ndarray
+        Tared pre-impact force (N): the noise floor's sample.
+    """
+
+    trial_id: str
+    test: str
+    height: float
+    t: np.ndarray
+    measured: np.ndarray
+    t_A: float
+    t_B: float
+    t_D: float
+    noise: np.ndarray
+
+    def mask(self, *, start: float, stop: float, after_contact: bool = False) -> np.ndarray:
+        m = (self.t >= start - 1e-9) & (self.t <= stop + 1e-9)
+        if after_contact:
+            m &= self.t > 0.0
+        return m
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Numerical settings of the diagnosis (the stage fills them from DiagnoseConfig)."""
+
+    fit_window: float = 0.020
+    eval_window: float = 0.025
+    pre: float = 0.003
+    dt: float = 1e-5
+    coupling: str = "monolithic"
+    z: float = 3.0
+    min_shrink_pct: float = 5.0
+    popsize: int = 12
+    maxiter: int = 60
+    refine_maxiter: int = 400
+    seed: int = 7
+    max_effects: int = 3
+    g: float = 9.81
+    rate: float = 1000.0
+    mass_range_frac: tuple[float, float] = (0.25, 1.0)
+    freq_range_hz: tuple[float, float] = (5.0, 200.0)
+    zeta_range: tuple[float, float] = (0.01, 0.70)
+
+
+# --------------------------------------------------------------------------- simulation
+SERIAL_BELOW = 1024
+"""Kernel calls with fewer parameter sets than this run on one numba thread: for small
+batches the parallel region's start-up and synchronisation cost (milliseconds on a busy
+2-core machine) exceeds the simulation itself (a fraction of a millisecond)."""
+
+
+def _batch(n_sets: int, /, **kwargs: Any) -> Any:
+    """``kernel.simulate_batch`` with the thread count chosen for the batch size."""
+    import numba
+
+    from . import kernel
+
+    params = kwargs.pop("params")
+    if n_sets >= SERIAL_BELOW:
+        return kernel.simulate_batch(params, **kwargs)
+    old = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        return kernel.simulate_batch(params, **kwargs)
+    finally:
+        numba.set_num_threads(old)
+
+
+class Simulator:
+    """Plate force of one model at measured samples, on the batched kernel.
+
+    Parameters
+    ----------
+    spec : ModelSpec
+    ctx : ModelContext
+    settings : Settings
+    """
+
+    def __init__(self, spec: fx.ModelSpec, ctx: fx.ModelContext, settings: Settings):
+        self.spec, self.ctx, self.settings = spec, ctx, settings
+        self.flags = spec.flags()
+        self.n_sims = 0
+
+    def _params(self, x: np.ndarray, heights: np.ndarray) -> dict[str, np.ndarray]:
+        v = np.sqrt(2.0 * self.settings.g * np.asarray(heights, float))
+        return self.spec.kernel_params(x, ctx=self.ctx, impact_velocity=v)
+
+    def rss(self, x: np.ndarray, trials: Sequence[TrialData], *, stop: float) -> np.ndarray:
+        """Residual sum of squares (N^2) over the samples in (0, stop] of all ``trials``,
+        one value per row of ``x``. Unstable or failed sets cost +inf.
+
+        One kernel call: every (trial, row) pair is a parameter set, sampled at the union
+        of the trials' sample instants (each trial has its own sub-sample impact phase).
+        """
+        x = np.atleast_2d(x)
+        nx = x.shape[0]
+        sel = [tr.mask(start=0.0, stop=stop, after_contact=True) for tr in trials]
+        times = [tr.t[m] for tr, m in zip(trials, sel)]
+        union = np.unique(np.concatenate(times))
+        cols = [np.searchsorted(union, t) for t in times]
+        p = self._params(np.tile(x, (len(trials), 1)),
+                         np.repeat([tr.height for tr in trials], nx))
+        self.n_sims += nx * len(trials)
+        out = _batch(nx * len(trials), params=p, coupling=self.settings.coupling,
+                     dt=self.settings.dt, duration=float(union[-1]) + 3 * self.settings.dt,
+                     sample_times=union, return_samples=True, g=self.settings.g, **self.flags)
+        S = np.asarray(out.samples, dtype=float)
+        tot = np.zeros(nx)
+        for j, (tr, m, c) in enumerate(zip(trials, sel, cols)):
+            pred = S[j * nx:(j + 1) * nx][:, c]
+            tot += np.sum((tr.measured[m][None, :] - pred) ** 2, axis=1)
+        return np.where(np.isfinite(tot), tot, np.inf)
+
+    def predict(self, x: np.ndarray, trials: Sequence[TrialData]) -> list[np.ndarray]:
+        """Simulated plate force (N) at every ``trial.t`` of each trial (0 before contact).
+
+        One kernel call for all trials: each trial is a parameter set (its own impact
+        velocity), sampled on the kernel's step grid; the kernel's own sampling is linear
+        interpolation between steps, so interpolating the step values is identical.
+        """
+        if not trials:
+            return []
+        h = self.settings.dt
+        t_end = max(float(tr.t.max()) for tr in trials)
+        n = int(math.ceil(max(t_end, h) / h)) + 1
+        grid = np.arange(n + 1) * h
+        x = np.atleast_2d(x)
+        if x.shape[0] != 1:
+            raise ModelError("predict takes one parameter vector", field="x")
+        p = self._params(np.repeat(x, len(trials), axis=0),
+                         np.array([tr.height for tr in trials]))
+        self.n_sims += len(trials)
+        out = _batch(len(trials), params=p, coupling=self.settings.coupling, dt=h,
+                     duration=float(grid[-1]) + h, sample_times=grid, return_samples=True,
+                     g=self.settings.g, **self.flags)
+        preds = []
+        for j, tr in enumerate(trials):
+            y = np.interp(tr.t, grid, out.samples[j])
+            preds.append(np.where(tr.t >= 0.0, y, 0.0))
+        return preds
+
+
+def relative_scales(spec: fx.ModelSpec, x: np.ndarray, /, *, ctx: fx.ModelContext,
+                    height: float, settings: Settings) -> tuple[float, float]:
+    """Peak |compression| (m) and |compression rate| (m/s) while in contact.
+
+    From the single-path engine (:func:`pipeline.model.simulate.simulate`) with the model's
+    body and surface; these are the scales of the bilinear break points and of the
+    Hunt-Crossley reference compression.
+
+    Raises
+    ------
+    ModelError
+        If the model has a part this helper does not map (only linear/rigid/plate), or if
+        it never comes into contact.
+    """
+    from .bodies import LinearBody
+    from .simulate import simulate
+    from .surfaces import Rigid, SDOFSurface
+
+    flags = spec.flags()
+    if flags["body"] != "linear" or flags["two_body"] or flags["contact"] != "kelvin_voigt":
+        raise ModelError("relative scales are taken from a linear one-body model",
+                         field="spec")
+    v = math.sqrt(2.0 * settings.g * height)
+    p = spec.kernel_params(x, ctx=ctx, impact_velocity=v)
+    body = LinearBody(float(p["mass"][0]), float(p["stiffness"][0]), float(p["damping"][0]))
+    surface = Rigid() if flags["surface"] == "rigid" else SDOFSurface(
+        float(p["surface_mass"][0]), float(p["surface_stiffness"][0]),
+        float(p["surface_damping"][0]))
+    r = simulate(body, surface, impact_velocity=float(p["impact_velocity"][0]),
+                 dt=settings.dt, duration=settings.eval_window, coupling=settings.coupling,
+                 g=settings.g)
+    on = np.asarray(r.contact, dtype=bool)
+    if not on.any():
+        raise ModelError("the model never comes into contact", field="spec")
+    rel_x = np.abs(np.asarray(r.x_child) - np.asarray(r.x_surface))[on]
+    rel_v = np.abs(np.asarray(r.v_child) - np.asarray(r.v_surface))[on]
+    return float(rel_x.max()), float(rel_v.max())
+
+
+# --------------------------------------------------------------------------- fitting
+@dataclass(frozen=True)
+class _Space(ident.ParameterSpace):
+    """A model's coordinates as an identification search space (coordinates pass through)."""
+
+    @property
+    def bilinear(self) -> bool:  # the evaluator maps coordinates itself
+        return False
+
+    def to_kernel(self, x: np.ndarray, /) -> dict[str, np.ndarray]:
+        return {"x": np.atleast_2d(np.asarray(x, dtype=float))}
+
+
+@dataclass(frozen=True)
+class Fit:
+    """A model fitted on the identification data.
+
+    Attributes
+    ----------
+    spec : ModelSpec
+    names : tuple of str
+        Coordinate names; ``x`` their values; ``values`` both as a dict.
+    cost : float
+        RSS on the identification samples (N^2); ``n`` samples.
+    si : dict
+        The kernel's SI parameters on the (first) identification trial.
+    """
+
+    spec: fx.ModelSpec
+    names: tuple[str, ...]
+    x: np.ndarray
+    cost: float
+    n: int
+    values: dict[str, float]
+    si: dict[str, float]
+    n_evaluations: int
+    seconds: float
+
+    @property
+    def k(self) -> int:
+        return len(self.names)
+
+    def criteria(self) -> dict[str, float]:
+        return res.information_criteria(self.cost, self.n, self.k)
+
+
+def fit(spec: fx.ModelSpec, ident_trials: Sequence[TrialData], /, *,
+        ctx: fx.ModelContext, settings: Settings,
+        starts: Sequence[Mapping[str, float]] = ()) -> Fit:
+    """Fit ``spec`` on the identification trials (global search, then local refinement).
+
+    Parameters
+    ----------
+    starts : sequence of mappings, keyword-only
+        Known good points (e.g. the previous model's optimum); coordinates they lack take
+        the effect's neutral value. They are placed in the initial population, so the fit
+        is never worse than the nested previous model.
+
+    Raises
+    ------
+    ModelError
+        If there is no identification trial or no sample in the fit window.
+    """
+    t0 = _time.perf_counter()
+    if not ident_trials:
+        raise ModelError("no identification trial", field="ident_trials")
+    coords = spec.coordinates(ctx)
+    names = tuple(c.name for c in coords)
+    lo = np.array([c.lo for c in coords])
+    hi = np.array([c.hi for c in coords])
+    space = _Space(names, tuple(zip(lo, hi)), ctx.dummy_mass)
+    sim = Simulator(spec, ctx, settings)
+    n = int(sum(int(np.sum(tr.mask(start=0.0, stop=settings.fit_window,
+                                   after_contact=True))) for tr in ident_trials))
+    if n == 0:
+        raise ModelError("no sample in the fit window", field="fit_window_s")
+
+    def evaluate(p: Mapping[str, np.ndarray]) -> np.ndarray:
+        return sim.rss(p["x"], ident_trials, stop=settings.fit_window)
+
+    init = []
+    for s in starts:
+        init.append(tuple(float(np.clip(s.get(c.name, c.neutral), c.lo, c.hi))
+                          for c in coords))
+    if not init:
+        init.append(tuple(float(c.neutral) for c in coords))
+    runs = ident.population_search(space, evaluate, seeds=[settings.seed],
+                                   popsize=settings.popsize, maxiter=settings.maxiter,
+                                   tol=1e-6, init_points=init)
+    best = runs[0]
+    x_start, c_start = np.asarray(best["x"], float), float(best["cost"])
+    for pt in init:  # the starts themselves (DE keeps them only as population members)
+        c = float(evaluate({"x": np.asarray(pt)[None, :]})[0])
+        if c < c_start:
+            x_start, c_start = np.asarray(pt, float), c
+    ref = ident.refine(space, x_start, lambda x: float(evaluate({"x": x[None, :]})[0]),
+                       maxiter=settings.refine_maxiter, xatol=1e-5, fatol=1e-9)
+    x, cost = (ref.x, ref.cost) if ref.cost <= c_start else (x_start, c_start)
+    v = math.sqrt(2.0 * settings.g * ident_trials[0].height)
+    si = {k: float(a[0]) for k, a in spec.kernel_params(x, ctx=ctx,
+                                                        impact_velocity=v).items()}
+    return Fit(spec, names, np.asarray(x, float), float(cost), n,
+               dict(zip(names, map(float, x))), si,
+               int(best["n_evaluations"]) + ref.n_evaluations + len(init),
+               _time.perf_counter() - t0)
+
+
+# --------------------------------------------------------------------------- gap measures
+def eval_masks(trials: Sequence[TrialData], settings: Settings) -> list[np.ndarray]:
+    return [tr.mask(start=-settings.pre, stop=settings.eval_window) for tr in trials]
+
+
+def model_bands(fit_: Fit, ctx: fx.ModelContext, settings: Settings) -> dict[str, tuple]:
+    """Body, plate and rest bands for this model (plate band absent on rigid ground)."""
+    plate_hz = None
+    if fit_.spec.flags()["surface"] == "plate":
+        plate_hz = ctx.plate_freq_hz * fit_.values.get("plate_freq_ratio", 1.0)
+    return res.default_bands(body_hz=fit_.values["freq_hz"], plate_hz=plate_hz,
+                             nyquist_hz=settings.rate / 2.0)
+
+
+def gap_measures(trials: Sequence[TrialData], preds: Sequence[np.ndarray], /, *,
+                 settings: Settings, bands: Mapping[str, tuple]) -> dict[str, Any]:
+    """Residual energy in the evaluation window: total, per phase, per band, per trial."""
+    masks = eval_masks(trials, settings)
+    phase = dict.fromkeys(res.PHASES, 0.0)
+    band: dict[str, float] = {}
+    per_trial = []
+    sse, n = 0.0, 0
+    for tr, pr, m in zip(trials, preds, masks):
+        r = (tr.measured - pr)[m]
+        t = tr.t[m]
+        e = float(np.sum(r ** 2))
+        sse += e
+        n += int(r.size)
+        for k, v in res.phase_energy(r, t, t_A=tr.t_A, t_B=tr.t_B, t_D=tr.t_D).items():
+            phase[k] += v
+        for k, v in res.band_energy(r, rate=settings.rate, bands=bands).items():
+            band[k] = band.get(k, 0.0) + v
+        meas_rms = float(np.sqrt(np.mean(tr.measured[m] ** 2)))
+        per_trial.append({"trial_id": tr.trial_id, "test": tr.test, "height_m": tr.height,
+                          "sse": e, "n": int(r.size), "rms_N": float(np.sqrt(e / r.size)),
+                          "relative_gap": float(np.sqrt(e / r.size) / meas_rms)
+                          if meas_rms > 0 else float("nan")})
+    return {"sse": sse, "n": n, "rms_N": float(np.sqrt(sse / n)) if n else float("nan"),
+            "phase": phase, "band": band, "per_trial": per_trial}
+
+
+def locate(trials: Sequence[TrialData], preds: Sequence[np.ndarray], /, *,
+           settings: Settings, bands: Mapping[str, tuple],
+           noise: res.NoiseFloor) -> dict[str, Any]:
+    """Where the gap lies (issue part 1): shares per phase, band, height; noise; scores."""
+    g = gap_measures(trials, preds, settings=settings, bands=bands)
+    masks = eval_masks(trials, settings)
+    heights = sorted({tr.height for tr in trials})
+    per_height = {}
+    phase_by_height = {}
+    for h in heights:
+        idx = [i for i, tr in enumerate(trials) if tr.height == h]
+        e = sum(g["per_trial"][i]["sse"] for i in idx)
+        nn = sum(g["per_trial"][i]["n"] for i in idx)
+        ph = dict.fromkeys(res.PHASES, 0.0)
+        iso = []
+        for i in idx:
+            tr, m = trials[i], masks[i]
+            r = (tr.measured - preds[i])[m]
+            for k, v in res.phase_energy(r, tr.t[m], t_A=tr.t_A, t_B=tr.t_B,
+                                         t_D=tr.t_D).items():
+                ph[k] += v
+            iso.append(res.iso18571(tr.measured[m], preds[i][m], dt=1.0 / settings.rate))
+        rms = math.sqrt(e / nn) if nn else float("nan")
+        per_height[f"{h:g}"] = {
+            "height_m": h, "tests": sorted({trials[i].test for i in idx}),
+            "n_trials": len(idx), "energy_share": e / g["sse"] if g["sse"] > 0 else 0.0,
+            "rms_N": rms, "rms_to_noise": rms / noise.sigma if noise.sigma > 0 else None,
+            "relative_gap": float(np.mean([g["per_trial"][i]["relative_gap"] for i in idx])),
+            "iso18571": {k: float(np.mean([s[k] for s in iso]))
+                         for k in ("corridor", "phase", "magnitude", "slope", "overall")}}
+        phase_by_height[f"{h:g}"] = res.shares(ph)
+    trend = res.height_trend([p["height_m"] for p in g["per_trial"]],
+                             [p["relative_gap"] for p in g["per_trial"]])
+    lb = []
+    for tr, pr, m in zip(trials, preds, masks):
+        r = (tr.measured - pr)[m]
+        if r.size >= 8:
+            lb.append(res.ljung_box(r))
+    white = res.combine_ljung_box(lb) if lb else {}
+    if white:
+        white["fraction_not_white"] = float(np.mean([x["p_value"] < 0.05 for x in lb]))
+    iso_all = [res.iso18571(tr.measured[m], pr[m], dt=1.0 / settings.rate)
+               for tr, pr, m in zip(trials, preds, masks)]
+    return {
+        "n_trials": len(trials), "n_samples": g["n"], "rms_N": g["rms_N"],
+        "phase": res.shares(g["phase"]), "band": res.shares(g["band"]),
+        "bands_hz": {k: [list(iv) for iv in v] for k, v in bands.items()},
+        "height": per_height, "phase_by_height": phase_by_height,
+        "height_trend": {**trend, "amplitude_dependent": bool(
+            np.isfinite(trend["p_value"]) and trend["p_value"] < 0.01)},
+        "noise": {"sigma_N": noise.sigma, "tau_samples": noise.tau, "n_samples": noise.n,
+                  "gap_to_noise": g["rms_N"] / noise.sigma if noise.sigma > 0 else None,
+                  "exceeds_noise": res.gap_exceeds_noise(g["sse"], g["n"], noise=noise,
+                                                         z=settings.z)},
+        "iso18571": {k: float(np.mean([s[k] for s in iso_all]))
+                     for k in ("corridor", "phase", "magnitude", "slope", "overall")},
+        "whiteness": white,
+    }
+
+
+def _pct_drop(before: Mapping[str, float], after: Mapping[str, float]) -> dict[str, float]:
+    return {k: (100.0 * (before[k] - after.get(k, 0.0)) / before[k] if before[k] > 0
+                else 0.0) for k in before}
+
+
+# --------------------------------------------------------------------------- candidates
+@dataclass(frozen=True)
+class Problem:
+    """Everything the diagnosis needs.
+
+    Attributes
+    ----------
+    ctx : ModelContext
+        Session facts (x_max/v_max are filled by the diagnosis).
+    ident : tuple of TrialData
+        Identification data (the identification test's representative trial).
+    heldout : tuple of TrialData
+        Held-out trials the gap is judged on (never contains an identification trial).
+    trials : tuple of TrialData
+        Every accepted trial (where the gap lies).
+    noise : NoiseFloor
+    """
+
+    ctx: fx.ModelContext
+    ident: tuple[TrialData, ...]
+    heldout: tuple[TrialData, ...]
+    trials: tuple[TrialData, ...]
+    noise: res.NoiseFloor
+
+    def __post_init__(self) -> None:
+        ids = {t.trial_id for t in self.ident}
+        clash = ids & {t.trial_id for t in self.heldout}
+        if clash:
+            raise ModelError(f"identification trial(s) {sorted(clash)} also held out",
+                             field="heldout")
+        if not self.heldout:
+            raise ModelError("no held-out trial to judge the effects on", field="heldout")
+
+
+def _paired_t(d: np.ndarray, /) -> float:
+    """t statistic of the mean per-trial SSE reduction (inf if every trial gains equally)."""
+    d = np.asarray(d, dtype=float)
+    if d.size < 2:
+        return float("nan")
+    sd = float(np.std(d, ddof=1))
+    m = float(np.mean(d))
+    if sd == 0:
+        return float("inf") if m > 0 else (0.0 if m == 0 else float("-inf"))
+    return m / (sd / math.sqrt(d.size))
+
+
+def _evaluate_candidate(prob: Problem, current: Fit, cur_preds: list[np.ndarray],
+                        cur_gap: Mapping[str, Any], effect: str, *, settings: Settings,
+                        bands: Mapping[str, tuple]) -> tuple[dict[str, Any], Fit, list]:
+    spec = current.spec.plus(effect)
+    f = fit(spec, prob.ident, ctx=prob.ctx, settings=settings, starts=[current.values])
+    preds = Simulator(spec, prob.ctx, settings).predict(f.x, prob.heldout)
+    g = gap_measures(prob.heldout, preds, settings=settings, bands=bands)
+    masks = eval_masks(prob.heldout, settings)
+    d2 = float(sum(np.sum((a - b)[m] ** 2) for a, b, m in zip(preds, cur_preds, masks)))
+    thr = res.shrink_threshold(d2, noise=prob.noise, z=settings.z)
+    drop = cur_gap["sse"] - g["sse"]
+    shrink_pct = 100.0 * (1.0 - g["rms_N"] / cur_gap["rms_N"]) if cur_gap["rms_N"] > 0 \
+        else 0.0
+    d_j = np.array([b["sse"] - a["sse"] for b, a in zip(cur_gap["per_trial"], g["per_trial"])])
+    t_stat = _paired_t(d_j)
+    eff = fx.get(effect)
+    own = [p.name for p in eff.parameters(prob.ctx)]
+    ic_cur, ic = current.criteria(), f.criteria()
+    entry = {
+        "effect": effect, "status": "fitted", "description": eff.description,
+        "gap_before": cur_gap["rms_N"], "gap_after": g["rms_N"], "shrink_pct": shrink_pct,
+        "sse_reduction_N2": drop, "noise_threshold_N2": thr,
+        "beyond_noise": bool(drop > thr), "trial_t": t_stat,
+        "consistent": bool(t_stat > settings.z),
+        "trials_improved": int(np.sum(d_j > 0)), "trials_heldout": int(d_j.size),
+        "params": {k: f.values[k] for k in f.names},
+        "effect_params": {**{k: f.values[k] for k in own},
+                          **eff.derived({k: f.values[k] for k in own}, prob.ctx)},
+        "ident_rss_N2": f.cost, "aic": ic["aic"], "bic": ic["bic"],
+        "delta_aic": ic["aic"] - ic_cur["aic"], "delta_bic": ic["bic"] - ic_cur["bic"],
+        "shrink_by_phase_pct": _pct_drop(cur_gap["phase"], g["phase"]),
+        "shrink_by_band_pct": _pct_drop(cur_gap["band"], g["band"]),
+        "fit_seconds": f.seconds, "n_evaluations": f.n_evaluations,
+    }
+    return entry, f, preds
+
+
+def rank(prob: Problem, current: Fit, cur_preds: list[np.ndarray], /, *,
+         settings: Settings, names: Sequence[str] | None = None,
+         progress: Callable[[str], None] | None = None) -> tuple[list[dict], dict[str, Any]]:
+    """Refit every applicable effect on top of ``current``; rank by held-out gap.
+
+    Returns the ranking (best first; effects that cannot be added come last with their
+    reason) and ``{effect: (Fit, held-out predictions)}`` of the fitted ones.
+    """
+    bands = model_bands(current, prob.ctx, settings)
+    cur_gap = gap_measures(prob.heldout, cur_preds, settings=settings, bands=bands)
+    fitted, skipped, fits = [], [], {}
+    for name in (names if names is not None else fx.names()):
+        why = fx.get(name).applicable(current.spec.effects)
+        if why:
+            skipped.append({"effect": name, "status": "not applicable", "reason": why,
+                            "gap_before": cur_gap["rms_N"], "gap_after": None,
+                            "shrink_pct": None, "params": {}})
+            continue
+        if progress:
+            progress(name)
+        entry, f, preds = _evaluate_candidate(prob, current, cur_preds, cur_gap, name,
+                                              settings=settings, bands=bands)
+        fitted.append(entry)
+        fits[name] = (f, preds)
+    fitted.sort(key=lambda e: (e["gap_after"], e["effect"]))
+    return fitted + skipped, fits
+
+
+def selected(entry: Mapping[str, Any], gap_before: Mapping[str, Any], /, *,
+             noise: res.NoiseFloor, settings: Settings) -> tuple[bool, str]:
+    """The forward-selection rule for the best candidate of a round (and why)."""
+    if entry.get("status") != "fitted":
+        return False, "no candidate could be added"
+    if not res.gap_exceeds_noise(gap_before["sse"], gap_before["n"], noise=noise,
+                                 z=settings.z):
+        return False, "the remaining gap is within the noise floor"
+    if not entry["beyond_noise"]:
+        return False, (f"best candidate {entry['effect']} shrinks the held-out gap by "
+                       f"{entry['shrink_pct']:.1f} %, within what noise explains")
+    if not entry["consistent"]:
+        return False, (f"best candidate {entry['effect']} shrinks the held-out gap by "
+                       f"{entry['shrink_pct']:.1f} %, but not consistently over the held-out "
+                       f"trials (t = {entry['trial_t']:.2f} <= {settings.z:g}): within the "
+                       "repetition scatter")
+    if entry["shrink_pct"] < settings.min_shrink_pct:
+        return False, (f"best candidate {entry['effect']} shrinks the held-out gap by "
+                       f"{entry['shrink_pct']:.1f} % < {settings.min_shrink_pct:g} %")
+    return True, (f"{entry['effect']} shrinks the held-out gap by {entry['shrink_pct']:.1f} %"
+                  f", beyond noise ({entry['sse_reduction_N2']:.3g} > "
+                  f"{entry['noise_threshold_N2']:.3g} N^2)")
+
+
+def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
+             starts: Sequence[Mapping[str, float]] = (),
+             progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """The whole diagnosis (issue parts 1-3) on a loaded problem; returns the result dict.
+
+    Parameters
+    ----------
+    baseline : {'rigid', 'linear', 'bilinear'}
+    starts : keyword-only
+        Extra start points for the baseline fit (e.g. the identify stage's optimum).
+
+    Raises
+    ------
+    ConfigError
+        On an unknown baseline.
+    """
+    t0 = _time.perf_counter()
+    ranges = dict(mass_range_frac=settings.mass_range_frac,
+                  freq_range_hz=settings.freq_range_hz, zeta_range=settings.zeta_range)
+    spec = fx.ModelSpec.baseline(baseline, **ranges)
+    say = progress or (lambda s: None)
+    # Scales of the bilinear break points / Hunt-Crossley reference: from the baseline's
+    # linear one-body version on the identification trial, fixed for the whole diagnosis.
+    lin_spec = fx.ModelSpec(tuple(e for e in spec.effects if e != "bilinear_body"), **ranges)
+    say(f"fit baseline {baseline}")
+    lin_fit = fit(lin_spec, prob.ident, ctx=prob.ctx, settings=settings, starts=starts)
+    x_max, v_max = relative_scales(lin_spec, lin_fit.x, ctx=prob.ctx,
+                                   height=prob.ident[0].height, settings=settings)
+    ctx = prob.ctx.with_scales(x_max=x_max, v_max=v_max)
+    prob = replace(prob, ctx=ctx)
+    base_fit = lin_fit if spec == lin_spec else fit(
+        spec, prob.ident, ctx=ctx, settings=settings, starts=[lin_fit.values, *starts])
+    sim = Simulator(spec, ctx, settings)
+    all_preds = sim.predict(base_fit.x, prob.trials)
+    bands = model_bands(base_fit, ctx, settings)
+    located = locate(prob.trials, all_preds, settings=settings, bands=bands, noise=prob.noise)
+    by_id = {tr.trial_id: p for tr, p in zip(prob.trials, all_preds)}
+    cur_preds = [by_id[tr.trial_id] if tr.trial_id in by_id else
+                 sim.predict(base_fit.x, [tr])[0] for tr in prob.heldout]
+    base_gap = gap_measures(prob.heldout, cur_preds, settings=settings, bands=bands)
+
+    current, steps, rounds = base_fit, [], []
+    first_ranking: list[dict] = []
+    gap_now = base_gap
+    reason = "maximum number of effects reached"
+    for r in range(settings.max_effects):
+        ranking, fits = rank(prob, current, cur_preds, settings=settings,
+                             progress=lambda n: say(f"round {r + 1}: {n}"))
+        if r == 0:
+            first_ranking = ranking
+        best = ranking[0] if ranking else {"status": "none"}
+        ok, why = selected(best, gap_now, noise=prob.noise, settings=settings)
+        rounds.append({"round": r + 1, "model": list(current.spec.effects),
+                       "gap_before": gap_now["rms_N"], "ranking": ranking,
+                       "selected": best["effect"] if ok else None, "reason": why})
+        if not ok:
+            reason = why
+            break
+        current, cur_preds = fits[best["effect"]]
+        gap_now = gap_measures(prob.heldout, cur_preds, settings=settings,
+                               bands=model_bands(current, ctx, settings))
+        steps.append({"effect": best["effect"], "gap_after": gap_now["rms_N"],
+                      "gap_to_noise": gap_now["rms_N"] / prob.noise.sigma
+                      if prob.noise.sigma > 0 else None,
+                      "shrink_pct": best["shrink_pct"], "params": best["params"]})
+    effects_sel = [s["effect"] for s in steps]
+    remaining = gap_now["rms_N"]
+    verdict = {
+        "effects": effects_sel, "steps": steps, "remaining_gap": remaining,
+        "remaining_gap_to_noise": remaining / prob.noise.sigma if prob.noise.sigma > 0
+        else None, "noise_floor": prob.noise.sigma,
+        "stopped_because": reason,
+        "message": ("no named effect explains the gap" if not effects_sel else
+                    " -> ".join(effects_sel)),
+        "where": _where(located),
+    }
+    final_spec = current.spec
+    return {
+        "baseline": baseline, "baseline_effects": list(spec.effects),
+        "baseline_fit": {"params": base_fit.values, "si": base_fit.si,
+                         "ident_rss_N2": base_fit.cost, "n_fit_samples": base_fit.n,
+                         **{k: v for k, v in base_fit.criteria().items() if k in ("aic", "bic")}},
+        "final_fit": {"effects": list(final_spec.effects), "params": current.values,
+                      "si": current.si, "ident_rss_N2": current.cost},
+        "scales": {"x_max_m": x_max, "v_max_m_s": v_max},
+        "gap": {"metric": "rms_residual_N", "value": base_gap["rms_N"],
+                "noise_floor": prob.noise.sigma,
+                "ratio_to_noise": base_gap["rms_N"] / prob.noise.sigma
+                if prob.noise.sigma > 0 else None,
+                "n_samples": base_gap["n"], "n_trials": len(prob.heldout),
+                "window_s": [-settings.pre, settings.eval_window], "on": "held-out trials"},
+        "located": located, "ranking": first_ranking, "rounds": rounds, "verdict": verdict,
+        "identification_trials": [t.trial_id for t in prob.ident],
+        "heldout_trials": [t.trial_id for t in prob.heldout],
+        "settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},
+        "seconds": _time.perf_counter() - t0, "_final_fit": current, "_base_fit": base_fit,
+        "_ctx": ctx,
+    }
+
+
+def _where(located: Mapping[str, Any]) -> dict[str, Any]:
+    """The dominant phase, band and height of the baseline's gap, in a few words."""
+    ph = max(located["phase"], key=located["phase"].get)
+    bd = max(located["band"], key=located["band"].get)
+    hs = located["height"]
+    hmax = max(hs, key=lambda k: hs[k]["rms_N"]) if hs else None
+    return {"phase": ph, "phase_share": located["phase"][ph], "band": bd,
+            "band_share": located["band"][bd], "worst_height_m": hs[hmax]["height_m"]
+            if hmax else None, "amplitude_dependent":
+            located["height_trend"]["amplitude_dependent"],
+            "gap_to_noise": located["noise"]["gap_to_noise"]}
+
+
+__all__ = ["TrialData", "Settings", "Simulator", "relative_scales", "Fit", "fit",
+           "gap_measures", "locate", "Problem", "rank", "selected", "diagnose",
+           "model_bands", "eval_masks"]

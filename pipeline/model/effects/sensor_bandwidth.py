@@ -1,0 +1,38 @@
+"""sensor_bandwidth: a low-pass in the measurement chain before the 1 kHz sampling.
+
+Force plate amplifiers and acquisition boards filter the signal (anti-alias filters) before
+it is sampled. The kernel's sensor chain is a 2nd-order Butterworth low-pass on the plate
+force (``sensor=True``, ``sensor_cutoff_hz``). The search coordinate is the filter's time
+scale ``1 / cutoff`` in ms, from 0 (an ideal sensor: cutoff = inf, exactly the model
+without the effect) to 12.5 ms (80 Hz): the filter's lag grows linearly with it, so the
+search resolves high cutoffs as well as low ones.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import Effect, EffectParam, ModelContext, register
+
+
+@register
+class SensorBandwidth(Effect):
+    name = "sensor_bandwidth"
+    description = "low-pass in the measurement chain before sampling"
+    flags = {"sensor": True}
+
+    def parameters(self, ctx: ModelContext, /):
+        return (EffectParam("sensor_period_ms", 0.0, 12.5, 0.0, "ms",
+                            "1 / low-pass cutoff (0: ideal sensor)"),)
+
+    def apply(self, params, values, ctx: ModelContext, /):
+        out = dict(params)
+        period = np.asarray(values["sensor_period_ms"], float) * 1e-3
+        with np.errstate(divide="ignore"):
+            out["sensor_cutoff_hz"] = np.where(period > 0, 1.0 / np.maximum(period, 1e-300),
+                                               np.inf)
+        return out
+
+    def derived(self, values, ctx: ModelContext, /):
+        p = float(values["sensor_period_ms"])
+        return {"sensor_cutoff_hz": 1e3 / p if p > 0 else float("inf")}

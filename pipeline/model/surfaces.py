@@ -1,0 +1,95 @@
+"""Impact surfaces of the contact model (paper §3.1, §5).
+
+* :class:`Rigid`: rigid ground (the non-interactive model); the plate force is the
+  contact force.
+* :class:`SDOFSurface`: a mass on a spring-damper to a rigid base (force-plate top plate on
+  its sensors, or a floor's fundamental mode). Its displacement is measured from its static
+  equilibrium, so its sensor force ``k_f x_f + c_f v_f`` is tared (the top plate's static
+  weight removed).
+
+SI units: kg, N/m, N*s/m; ``from_modal`` takes Hz and a damping ratio.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ..errors import ModelError
+from .bodies import _non_negative, _positive, modal_to_kc
+
+#: AMTI BP400600 force plate as modelled in the paper (§3.1): 370 Hz, 1 % damping, 15 kg.
+FORCE_PLATE_FREQ_HZ = 370.0
+FORCE_PLATE_ZETA = 0.01
+FORCE_PLATE_MASS_KG = 15.0
+
+
+@dataclass(frozen=True)
+class Rigid:
+    """Rigid ground: the surface never moves."""
+
+    @property
+    def natural_frequency_hz(self) -> float:
+        return 0.0
+
+
+@dataclass(frozen=True)
+class SDOFSurface:
+    """SDOF surface: mass (kg), stiffness (N/m), damping (N*s/m) to a rigid base.
+
+    Raises
+    ------
+    ModelError
+        For a non-positive mass or stiffness or a negative damping.
+    """
+
+    mass: float
+    stiffness: float
+    damping: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "mass", _positive("surface mass", self.mass))
+        object.__setattr__(self, "stiffness", _positive("surface stiffness", self.stiffness))
+        object.__setattr__(self, "damping", _non_negative("surface damping", self.damping))
+
+    @classmethod
+    def from_modal(cls, mass: float, freq_hz: float, zeta: float) -> "SDOFSurface":
+        """Build from mass (kg), natural frequency (Hz) and damping ratio in [0, 1).
+
+        Raises
+        ------
+        ModelError
+            For a non-positive mass/frequency or ``zeta`` outside [0, 1).
+        """
+        k, c = modal_to_kc(mass, freq_hz, zeta, what="surface")
+        return cls(mass, k, c)
+
+    @property
+    def natural_frequency_hz(self) -> float:
+        return math.sqrt(self.stiffness / self.mass) / (2.0 * math.pi)
+
+
+Surface = Rigid | SDOFSurface
+
+
+def force_plate(*, mass: float = FORCE_PLATE_MASS_KG, freq_hz: float = FORCE_PLATE_FREQ_HZ,
+                zeta: float = FORCE_PLATE_ZETA) -> SDOFSurface:
+    """The paper's force plate (AMTI BP400600 top plate): 15 kg, 370 Hz, 1 % by default.
+
+    Raises
+    ------
+    ModelError
+        For invalid values.
+    """
+    return SDOFSurface.from_modal(mass, freq_hz, zeta)
+
+
+def floor(mass: float, freq_hz: float, zeta: float) -> SDOFSurface:
+    """An SDOF floor (its fundamental mode): modal mass (kg), frequency (Hz), damping ratio.
+
+    Raises
+    ------
+    ModelError
+        For invalid values.
+    """
+    return SDOFSurface.from_modal(mass, freq_hz, zeta)

@@ -1,0 +1,425 @@
+"""Export stage: the session as an MCAP log for Foxglove (``pipeline export-mcap``).
+
+Channels (JSON messages, JSON-schema channels, schemas in ``schemas/mcap/``):
+
+========================  =====================  ==============================================
+topic                     schema                 messages
+========================  =====================  ==============================================
+``/trial``                pipeline.TrialInfo     one per trial (also failed ones), at its start
+``/plate``                pipeline.PlateSample   one per plate sample (Fx..Mz in N, N*m; COP m)
+``/markers``              pipeline.MarkerFrame   one per motion-capture frame (m, lab frame)
+``/events``               pipeline.Event         impact (screen), A-D (peaks) per trial
+``/model/<model>``        pipeline.ModelSample   representative trials: simulated child and
+                                                 plate force of each identified model and of
+                                                 the diagnosis's augmented model
+``/residual/<model>``     pipeline.Residual      measured - simulated plate force at the
+                                                 measured samples of the representative trial
+========================  =====================  ==============================================
+
+Time base. Trials are laid one after another on one time axis, in manifest order, so that
+they never overlap: trial *i* starts at a whole second ``origin_i`` at least
+``config.trial_gap_s`` after the end of trial *i-1*, and a sample recorded at ``t`` s
+since the start of its recording is logged at ``origin_i + t``. The first trial starts at
+log time 0 (the epoch; the recordings carry no wall-clock time). Every message's
+``timestamp`` equals its log time; ``/trial`` messages carry ``log_offset_s`` so that a
+trial can be found in Foxglove. Model and residual messages are aligned at the measured
+impact instant (screen's sub-sample ``impact_time_s``): log time ``origin_i +
+impact_time_s + t_since_impact``.
+
+Where the simulated histories come from, in this order:
+
+1. stored histories in the archive: a group ``<model group>/history/<test>`` (or
+   ``/validate/<model>/<test>``) holding datasets ``t`` (s since first contact),
+   ``plate_force`` (N) and optionally ``child_force`` (N). ``<model group>`` is
+   ``/identify/<model>`` for identified models and ``/diagnose/augmented`` for the
+   diagnosis's augmented model;
+2. the identify stage's fit ``/identify/<model>/fit`` for the identification test;
+3. otherwise, for ``/identify/<model>``, a simulation with the engine through the identify
+   stage's helpers from the identified parameters (see :func:`_simulate_identified`).
+
+The residual is the measured vertical force, tared by its mean over the 100 ms before the
+impact (the model force is tared too, see :func:`tare`), minus the simulated plate force
+interpolated at the measured sample instants.
+
+The export does not modify the archive: its input hash and configuration are recorded in
+the MCAP file's ``pipeline`` metadata record, and a rerun with both unchanged is skipped.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Mapping
+
+import h5py
+import numpy as np
+
+from .. import __version__
+from ..config import ExportConfig, as_dict
+from ..errors import ArchiveError
+from ..io import archive as arc
+from ..io import mcaplog
+from ._common import hash_groups
+
+STAGE = "export"
+#: Bump when the channel layout changes, so existing files are rewritten.
+EXPORT_FORMAT = "1"
+PLATE_FIELDS = ("Fx", "Fy", "Fz", "Mx", "My", "Mz", "COPx", "COPy")
+
+
+def inputs(f: h5py.File, /) -> list[str]:
+    """Archive groups the export reads."""
+    return ["session", "trials", "tests", "identify", "validate", "diagnose"]
+
+
+def _input_hash(f: h5py.File, config: ExportConfig) -> str:
+    return arc.content_hash(hash_groups(f, inputs(f)), as_dict(config), EXPORT_FORMAT)
+
+
+def _attrs(g: h5py.Group | None) -> dict[str, Any]:
+    return arc.read_dict(g) if g is not None else {}
+
+
+def _group(f: h5py.File, path: str) -> h5py.Group | None:
+    obj = f.get(path)
+    return obj if isinstance(obj, h5py.Group) else None
+
+
+def _history(g: h5py.Group | None) -> dict[str, np.ndarray] | None:
+    if g is None or "t" not in g or "plate_force" not in g:
+        return None
+    out = {"t": np.asarray(g["t"][()], float), "plate_force": np.asarray(g["plate_force"][()],
+                                                                         float)}
+    if "child_force" in g:
+        out["child_force"] = np.asarray(g["child_force"][()], float)
+    return out
+
+
+def stored_history(f: h5py.File, /, *, model_group: str, model: str, test: str
+                   ) -> dict[str, np.ndarray] | None:
+    """A stored simulated history of ``test`` for a model (see the module docstring).
+
+    Looked up, in order: ``<model_group>/history/<test>``, ``<model_group>/histories/<test>``,
+    ``/validate/<model>/<test>`` (datasets ``t``, ``plate_force``, ``child_force``), and the
+    identify stage's own fit ``<model_group>/fit`` (``curve_t``, ``curve_plate_force``,
+    ``curve_child_force``) when ``<model_group>`` was identified on ``test``. The returned
+    ``t`` is in s since the measured impact instant (identify's fitted time offset, if
+    any, removed).
+    """
+    for path in (f"{model_group}/history/{test}", f"{model_group}/histories/{test}",
+                 f"/validate/{model}/{test}"):
+        h = _history(_group(f, path))
+        if h is not None:
+            return h
+    g, fit = _group(f, model_group), _group(f, f"{model_group}/fit")
+    if g is not None and fit is not None and str(g.attrs.get("test", "")) == test \
+            and "curve_t" in fit and "curve_plate_force" in fit:
+        offset = float(g.attrs.get("time_offset_s", 0.0))
+        out = {"t": np.asarray(fit["curve_t"][()], float) - offset,
+               "plate_force": np.asarray(fit["curve_plate_force"][()], float)}
+        if "curve_child_force" in fit:
+            out["child_force"] = np.asarray(fit["curve_child_force"][()], float)
+        return out
+    return None
+
+
+def _simulate_identified(f: h5py.File, model: str, test: str, drop_height_m: float,
+                         dt: float) -> dict[str, np.ndarray] | None:
+    """Simulate ``test`` with the parameters the identify stage stored for ``model``.
+
+    Uses the identify stage's own helpers (body from ``parameters/*_si``, the session's
+    datasheet plate, its coupling scheme) with the impact velocity sqrt(2 g h) of this
+    test's drop height; 30 ms after first contact, every 0.1 ms. Returns None when the
+    engine, the stage or the parameters are missing.
+    """
+    g = _group(f, f"/identify/{model}")
+    if g is None or "parameters" not in g:
+        return None
+    try:
+        from . import identify
+    except ImportError:
+        return None
+    params = arc.read_dict(g["parameters"])
+    si = {k[:-3]: float(v) for k, v in params.items() if k.endswith("_si")}
+    coupling = str(g.attrs.get("coupling", "monolithic"))
+    try:
+        surface = identify.session_plate(arc.session_meta(f))
+        curve = identify.fitted_curve(model, si, surface,
+                                      impact_velocity=math.sqrt(2 * 9.81 * drop_height_m),
+                                      dt=dt, coupling=coupling, duration=0.03,
+                                      sample_times=np.zeros(1))
+    except (KeyError, TypeError, ImportError) as exc:  # parameters of another layout
+        raise ArchiveError(f"cannot simulate the identified {model} model: {exc}",
+                           file=f.filename, field=f"identify/{model}/parameters") from None
+    return {k: np.asarray(curve[k], float) for k in ("t", "plate_force", "child_force")}
+
+
+def tare(trial: Any, impact_time_s: float, /, *, window_s: float = 0.1,
+         guard_s: float = 0.002) -> float:
+    """Mean vertical force (N) over ``window_s`` before ``impact_time_s - guard_s``.
+
+    The model's plate force is tared (static weight removed), so the measured force is
+    compared after removing its own pre-impact level. 0 if there is no such stretch.
+    """
+    t = trial.plate.time
+    sel = (t < impact_time_s - guard_s) & (t >= impact_time_s - guard_s - window_s)
+    fz = np.asarray(trial.plate["Fz"], float)[sel]
+    fz = fz[np.isfinite(fz)]
+    return float(fz.mean()) if fz.size else 0.0
+
+
+def _ceil_s(t: float) -> float:
+    return float(math.ceil(t - 1e-9))
+
+
+def time_bases(f: h5py.File, /, *, gap_s: float) -> dict[str, tuple[float, float, float]]:
+    """``{trial_id: (origin_s, first_sample_s, last_sample_s)}`` on the log's time axis.
+
+    See the module docstring: trials follow each other in manifest order, each starting at
+    a whole second at least ``gap_s`` after the previous one ends; a failed trial takes a
+    slot of ``gap_s``.
+    """
+    out: dict[str, tuple[float, float, float]] = {}
+    next_free = 0.0
+    for tid in arc.trial_ids(f, status=None):
+        g = f["trials"][tid]
+        starts, ends = [], []
+        for stream in ("raw/plate", "raw/markers"):
+            if stream in g and len(g[stream]):
+                d = next(iter(g[stream].values()))
+                starts.append(float(d.attrs["starting_time"]))
+                ends.append(float(d.attrs["starting_time"]) + (d.shape[0] - 1) / float(
+                    d.attrs["rate"]))
+        t0, t1 = (min(starts), max(ends)) if starts else (0.0, 0.0)
+        origin = _ceil_s(next_free - t0)
+        out[tid] = (origin, t0, t1)
+        next_free = origin + t1 + gap_s
+    return out
+
+
+def _trial_context(f: h5py.File) -> tuple[dict[str, str], dict[str, Any]]:
+    """``({trial_id: test it represents}, {test: represent attrs})``."""
+    rep, tests = {}, {}
+    for test in (f["tests"] if "tests" in f else {}):
+        g = _group(f, f"tests/{test}/represent")
+        if g is not None:
+            a = _attrs(g)
+            tests[test] = a
+            if a.get("representative"):
+                rep[str(a["representative"])] = test
+    return rep, tests
+
+
+def _model_sources(f: h5py.File) -> list[tuple[str, str]]:
+    """``[(model name, archive group)]``: identified models, then the augmented one."""
+    out = [(m, f"/identify/{m}") for m in sorted(f["identify"])] if "identify" in f else []
+    if _group(f, "/diagnose/augmented") is not None:
+        out.append(("augmented", "/diagnose/augmented"))
+    return out
+
+
+def run(archive_path: str | Path, /, *, out: str | Path, config: ExportConfig | None = None,
+        force: bool = False) -> dict[str, Any]:
+    """Write the MCAP log of the archive to ``out`` (atomically).
+
+    Parameters
+    ----------
+    archive_path : path
+        The session archive (read only).
+    out : path
+        The ``.mcap`` file to write.
+    config : ExportConfig, optional
+        Defaults if None.
+    force : bool
+        Rewrite even if the file is current.
+
+    Returns
+    -------
+    dict
+        ``out``, ``skipped``, ``input_hash``, ``trials``, ``messages`` ({topic: count}),
+        ``models`` (exported model names), ``representative`` ({test: trial id}),
+        ``time_base`` (how log times are laid out).
+
+    Raises
+    ------
+    ArchiveError
+        If the archive is missing or invalid.
+    ConfigError
+        On an unknown compression.
+    """
+    config = config or ExportConfig()
+    out = Path(out)
+    with arc.open_read(archive_path) as f:
+        input_hash = _input_hash(f, config)
+        meta = mcaplog.read_metadata(out).get("pipeline", {}) if out.exists() else {}
+        if (not force and meta.get("input_hash") == input_hash
+                and meta.get("config") == arc.dumps(as_dict(config))):
+            return {**summary(out), "skipped": True}
+        result = _write(f, out, config, input_hash)
+    return {**result, "skipped": False}
+
+
+def _write(f: h5py.File, out: Path, config: ExportConfig, input_hash: str) -> dict[str, Any]:
+    bases = time_bases(f, gap_s=config.trial_gap_s)
+    rep_of, tests = _trial_context(f)
+    models = _model_sources(f)
+    ns = mcaplog.seconds_to_ns
+    exported_models: set[str] = set()
+    with mcaplog.open_log(out, compression=config.compression) as log:
+        log.metadata("pipeline", {"input_hash": input_hash,
+                                  "config": arc.dumps(as_dict(config)),
+                                  "package_version": __version__,
+                                  "export_format": EXPORT_FORMAT,
+                                  "archive": str(Path(f.filename).name),
+                                  "time_base": "sequential trials, see pipeline.stages.export"})
+        log.channel("/trial", schema="pipeline.TrialInfo")
+        log.channel("/plate", schema="pipeline.PlateSample")
+        if config.markers:
+            log.channel("/markers", schema="pipeline.MarkerFrame")
+        log.channel("/events", schema="pipeline.Event")
+        for tid in arc.trial_ids(f, status=None):
+            g = f["trials"][tid]
+            origin, t0, _t1 = bases[tid]
+            row = json_attr(g, "manifest_row")
+            screen = _attrs(_group(g, "screen"))
+            log.write("/trial", log_time_ns=ns(origin + t0), message={
+                "trial_id": tid, "test": str(row.get("test", "")),
+                "drop_height_m": _float(row.get("drop_height_m")),
+                "status": str(g.attrs["status"]), "reason": str(g.attrs.get("reason", "")),
+                "verdict": screen.get("verdict"), "reasons": [str(r) for r in
+                                                              screen.get("reasons", [])],
+                "angle_deg": screen.get("angle_deg"), "representative_of": rep_of.get(tid),
+                "log_offset_s": origin + t0, "source": str(g.attrs.get("source", ""))})
+            if g.attrs["status"] != "read":
+                continue
+            trial = arc.read_trial(f, tid)
+            _write_plate(log, trial, origin, str(row.get("test", "")))
+            if config.markers and trial.markers is not None:
+                _write_markers(log, trial, origin)
+            _write_events(log, tid, origin, screen, _attrs(_group(g, "peaks")))
+            if tid in rep_of:
+                exported_models |= _write_models(f, log, trial, origin, rep_of[tid],
+                                                 tests[rep_of[tid]], screen, row, models,
+                                                 config)
+        counts = dict(log.counts)
+    return {"out": str(out), "input_hash": input_hash, "trials": len(bases),
+            "messages": counts, "models": sorted(exported_models),
+            "representative": {t: a.get("representative") for t, a in tests.items()},
+            "time_base": f"sequential, whole-second origins, gap >= {config.trial_gap_s} s"}
+
+
+def json_attr(g: h5py.Group, name: str) -> dict[str, Any]:
+    import json
+
+    return json.loads(g.attrs[name]) if name in g.attrs else {}
+
+
+def _float(v: Any) -> float | None:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None
+
+
+def _write_plate(log: mcaplog.McapLog, trial: Any, origin: float, test: str) -> None:
+    t = trial.plate.time
+    cols = {k: np.asarray(trial.plate.data[k], float) for k in PLATE_FIELDS
+            if k in trial.plate.data}
+    for i in range(t.shape[0]):
+        msg: dict[str, Any] = {"trial_id": trial.trial_id, "test": test, "t": float(t[i])}
+        for k, col in cols.items():
+            msg[k] = float(col[i])
+        log.write("/plate", log_time_ns=mcaplog.seconds_to_ns(origin + t[i]), message=msg)
+
+
+def _write_markers(log: mcaplog.McapLog, trial: Any, origin: float) -> None:
+    t = trial.markers.time
+    data = {k: np.asarray(v, float) for k, v in trial.markers.data.items()}
+    for i in range(t.shape[0]):
+        markers = {}
+        for k, arr in data.items():
+            p = arr[i]
+            markers[k] = (None if not np.all(np.isfinite(p))
+                          else {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])})
+        log.write("/markers", log_time_ns=mcaplog.seconds_to_ns(origin + t[i]),
+                  message={"trial_id": trial.trial_id, "t": float(t[i]), "markers": markers})
+
+
+def _write_events(log: mcaplog.McapLog, tid: str, origin: float, screen: Mapping[str, Any],
+                  peaks: Mapping[str, Any]) -> None:
+    events = []
+    if _float(screen.get("impact_time_s")) is not None:
+        events.append(("impact", float(screen["impact_time_s"]), None))
+    for p in "ABCD":
+        if _float(peaks.get(f"t_{p}")) is not None:
+            events.append((p, float(peaks[f"t_{p}"]), _float(peaks.get(f"F_{p}"))))
+    for name, t, value in sorted(events, key=lambda e: e[1]):
+        log.write("/events", log_time_ns=mcaplog.seconds_to_ns(origin + t),
+                  message={"trial_id": tid, "name": name, "t": t, "value": value})
+
+
+def _write_models(f: h5py.File, log: mcaplog.McapLog, trial: Any, origin: float, test: str,
+                  rep: Mapping[str, Any], screen: Mapping[str, Any], row: Mapping[str, Any],
+                  models: list[tuple[str, str]], config: ExportConfig) -> set[str]:
+    impact = _float(screen.get("impact_time_s"))
+    if impact is None:
+        impact = _float(rep.get("impact_time_s"))
+    if impact is None:
+        return set()
+    height = _float(row.get("drop_height_m"))
+    written = set()
+    for model, group in models:
+        hist = stored_history(f, model_group=group, model=model, test=test)
+        if hist is None and group.startswith("/identify/") and height is not None:
+            hist = _simulate_identified(f, model, test, height, config.sim_dt)
+        if hist is None:
+            continue
+        written.add(model)
+        topic, rtopic = f"/model/{model}", f"/residual/{model}"
+        log.channel(topic, schema="pipeline.ModelSample")
+        log.channel(rtopic, schema="pipeline.Residual")
+        child = hist.get("child_force")
+        for i, ts in enumerate(hist["t"]):
+            log.write(topic, log_time_ns=mcaplog.seconds_to_ns(origin + impact + ts), message={
+                "trial_id": trial.trial_id, "test": test, "model": model,
+                "t_since_impact": float(ts), "plate_force": float(hist["plate_force"][i]),
+                "child_force": None if child is None else float(child[i])})
+        t_rel = trial.plate.time - impact
+        keep = (t_rel >= hist["t"][0]) & (t_rel <= hist["t"][-1])
+        sim = np.interp(t_rel[keep], hist["t"], hist["plate_force"])
+        meas = np.asarray(trial.plate["Fz"], float)[keep] - tare(trial, impact)
+        for tr, m, s, tabs in zip(t_rel[keep], meas, sim, trial.plate.time[keep]):
+            log.write(rtopic, log_time_ns=mcaplog.seconds_to_ns(origin + tabs), message={
+                "trial_id": trial.trial_id, "test": test, "model": model,
+                "t_since_impact": float(tr), "measured": float(m), "simulated": float(s),
+                "residual": float(m - s)})
+    return written
+
+
+def summary(out: str | Path, /) -> dict[str, Any]:
+    """What an existing MCAP file holds: ``out``, ``messages`` per topic, ``input_hash``.
+
+    Raises
+    ------
+    InputError
+        If the file is not a readable MCAP file.
+    """
+    from mcap.reader import make_reader
+
+    from ..errors import InputError
+
+    out = Path(out)
+    try:
+        with open(out, "rb") as fh:
+            reader = make_reader(fh)
+            s = reader.get_summary()
+            counts = {s.channels[cid].topic: n
+                      for cid, n in s.statistics.channel_message_counts.items()}
+    except (OSError, AttributeError) as exc:
+        raise InputError(f"not a readable MCAP file: {exc}", file=str(out)) from None
+    meta = mcaplog.read_metadata(out).get("pipeline", {})
+    return {"out": str(out), "input_hash": meta.get("input_hash"), "messages": counts}
+
+
+__all__ = ["run", "summary", "inputs", "time_bases", "stored_history", "STAGE"]

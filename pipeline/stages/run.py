@@ -1,0 +1,383 @@
+"""The whole pipeline for one session, stage by stage (``pipeline run``).
+
+``run(session, /, *, out, ...)`` calls every stage's own ``run()`` in order::
+
+    ingest -> screen -> peaks -> represent -> identify (linear, bilinear) -> validate
+           -> diagnose (linear baseline) -> floors (defaults) -> export (MCAP) -> report
+
+Output layout in ``out``::
+
+    out/archive.h5       the session archive (every stage's groups)
+    out/floors.h5        the floors study (its own archive, independent of the session)
+    out/session.mcap     the MCAP log (``export``)
+    out/report/          index.html + PNG figures (``report``)
+    out/.stamps/<stage>  one small JSON file per stage, rewritten each time the stage ends
+                         ran / current / not available; the Makefile's targets (see README)
+
+The stages are found through :data:`STAGES` (name -> module and how to call it), so the
+pipeline works while the stages are still being written: a stage whose module does not
+exist is reported as ``not available`` (never claimed done), and a stage that needs it is
+``blocked``. Each stage decides itself whether it is current (same inputs, same config:
+``stages._common.skip_if_current``); this module only tells "ran" from "current" by
+looking at the stage records in ``/stages`` before and after the call.
+
+How each stage is called (the contract the stage modules implement)::
+
+    ingest.run(session, out=archive, config=cfg.ingest, force=force)
+    screen|peaks|represent|validate.run(archive, config=cfg.<stage>, force=force)
+    identify.run(archive, config=cfg.identify, model="linear"|"bilinear", force=force)
+    diagnose.run(archive, config=cfg.diagnose, baseline="linear", force=force)
+    floors.run(out/floors.h5, config=cfg.floors, force=force)
+    export.run(archive, out=out/session.mcap, config=cfg.export, force=force)
+    report.run(archive, out=out/report, config=cfg.report, floors=out/floors.h5, force=force)
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+import importlib.util
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import h5py
+
+from .. import config as cfgmod
+from ..errors import ConfigError, PipelineError
+from ..io import archive as arc
+
+ARCHIVE_NAME = "archive.h5"
+FLOORS_NAME = "floors.h5"
+MCAP_NAME = "session.mcap"
+REPORT_DIR = "report"
+STAMP_DIR = ".stamps"
+
+#: Statuses a stage can end with. Stamps are written for the first four.
+STATUSES = ("ran", "current", "not available", "blocked", "failed", "not run")
+
+
+@dataclass(frozen=True)
+class Context:
+    """What the calls need: paths, the loaded configuration, whether to force."""
+
+    session: Path
+    out: Path
+    config: cfgmod.Config
+    force: bool
+
+    @property
+    def archive(self) -> Path:
+        return self.out / ARCHIVE_NAME
+
+    @property
+    def floors(self) -> Path:
+        return self.out / FLOORS_NAME
+
+
+Call = Callable[[Context], tuple[Any, dict[str, Any]]]
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """One stage of the pipeline.
+
+    Attributes
+    ----------
+    name : str
+        The stage's name (``--from``/``--only`` value, stamp file name).
+    module : str
+        Dotted module path holding ``run``.
+    requires : tuple of str
+        Stages whose results this one reads; if one of them is not available, this one is
+        blocked.
+    calls : tuple of (label, Call)
+        The ``run()`` calls making up the stage (identify: one per model).
+    target : str
+        Which file the stage writes: 'archive', 'floors', 'mcap' or 'report'.
+    """
+
+    name: str
+    module: str
+    requires: tuple[str, ...]
+    calls: tuple[tuple[str, Call], ...]
+    target: str = "archive"
+
+
+def _archive_call(section: str, **extra: Any) -> Call:
+    def call(ctx: Context) -> tuple[Any, dict[str, Any]]:
+        return ctx.archive, {"config": getattr(ctx.config, section), "force": ctx.force,
+                             **extra}
+    return call
+
+
+def _ingest_call(ctx: Context) -> tuple[Any, dict[str, Any]]:
+    """Ingest replaces an existing archive only with ``force``: ``pipeline run`` owns its
+    output folder, so it forces ingest exactly when the archive is stale (other session
+    files or ingest config); a current archive is left alone (ingest skips itself)."""
+    force = ctx.force
+    if not force and ctx.archive.exists() and h5py.is_hdf5(ctx.archive):
+        from . import ingest
+
+        ih = arc.content_hash(ingest.inputs(ctx.session))
+        with arc.open_read(ctx.archive) as f:
+            force = not arc.stage_is_current(f, "ingest", config=cfgmod.as_dict(
+                ctx.config.ingest), input_hash=ih)
+    return ctx.session, {"out": ctx.archive, "config": ctx.config.ingest, "force": force}
+
+
+def _floors_call(ctx: Context) -> tuple[Any, dict[str, Any]]:
+    return ctx.floors, {"config": ctx.config.floors, "force": ctx.force}
+
+
+def _export_call(ctx: Context) -> tuple[Any, dict[str, Any]]:
+    return ctx.archive, {"out": ctx.out / MCAP_NAME, "config": ctx.config.export,
+                         "force": ctx.force}
+
+
+def _report_call(ctx: Context) -> tuple[Any, dict[str, Any]]:
+    return ctx.archive, {"out": ctx.out / REPORT_DIR, "config": ctx.config.report,
+                         "floors": ctx.floors, "force": ctx.force}
+
+
+STAGES: tuple[StageSpec, ...] = (
+    StageSpec("ingest", "pipeline.stages.ingest", (), (("ingest", _ingest_call),)),
+    StageSpec("screen", "pipeline.stages.screen", ("ingest",),
+              (("screen", _archive_call("screen")),)),
+    StageSpec("peaks", "pipeline.stages.peaks", ("screen",),
+              (("peaks", _archive_call("peaks")),)),
+    StageSpec("represent", "pipeline.stages.represent", ("peaks",),
+              (("represent", _archive_call("represent")),)),
+    StageSpec("identify", "pipeline.stages.identify", ("represent",),
+              (("identify linear", _archive_call("identify", model="linear")),
+               ("identify bilinear", _archive_call("identify", model="bilinear")))),
+    StageSpec("validate", "pipeline.stages.validate", ("identify",),
+              (("validate", _archive_call("validate")),)),
+    StageSpec("diagnose", "pipeline.stages.diagnose", ("identify",),
+              (("diagnose linear", _archive_call("diagnose", baseline="linear")),)),
+    StageSpec("floors", "pipeline.stages.floors", (), (("floors", _floors_call),),
+              target="floors"),
+    StageSpec("export", "pipeline.stages.export", ("ingest",),
+              (("export", _export_call),), target="mcap"),
+    StageSpec("report", "pipeline.stages.report", ("ingest",),
+              (("report", _report_call),), target="report"),
+)
+
+STAGE_NAMES = tuple(s.name for s in STAGES)
+
+
+def spec(name: str, /) -> StageSpec:
+    """The :class:`StageSpec` called ``name``.
+
+    Raises
+    ------
+    ConfigError
+        If no stage has that name (with a "did you mean").
+    """
+    for s in STAGES:
+        if s.name == name:
+            return s
+    close = difflib.get_close_matches(name, STAGE_NAMES, n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else f" (stages: {', '.join(STAGE_NAMES)})"
+    raise ConfigError(f"unknown stage {name!r}{hint}", field="stage")
+
+
+def available(name: str, /) -> bool:
+    """True if the stage's module exists (it may still fail to import: that is 'failed')."""
+    return importlib.util.find_spec(spec(name).module) is not None
+
+
+def select(*, from_stage: str | None = None, only: str | None = None) -> list[StageSpec]:
+    """The stages to run: all, from ``from_stage`` on, or just ``only``.
+
+    Raises
+    ------
+    ConfigError
+        If a name is unknown or both options are given.
+    """
+    if from_stage and only:
+        raise ConfigError("give either --from or --only, not both", field="stage")
+    if only:
+        return [spec(only)]
+    if from_stage:
+        return list(STAGES[STAGES.index(spec(from_stage)):])
+    return list(STAGES)
+
+
+def _records(path: Path) -> dict[str, str]:
+    """``{record name: completed_utc + input_hash}`` of every stage record in an archive."""
+    if not path.exists() or not h5py.is_hdf5(path):
+        return {}
+    with h5py.File(path, "r") as f:
+        if "stages" not in f:
+            return {}
+        out = {}
+        f["stages"].visititems(lambda n, o: out.__setitem__(
+            n, f"{o.attrs.get('completed_utc', '')}|{o.attrs.get('input_hash', '')}")
+            if isinstance(o, h5py.Group) and "input_hash" in o.attrs else None)
+        return out
+
+
+def _target_path(ctx: Context, s: StageSpec) -> Path:
+    return {"archive": ctx.archive, "floors": ctx.floors, "mcap": ctx.out / MCAP_NAME,
+            "report": ctx.out / REPORT_DIR / "index.html"}[s.target]
+
+
+def _fingerprint(path: Path) -> tuple[int, int, int] | None:
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        return None
+    return (st.st_ino, st.st_mtime_ns, st.st_size)
+
+
+def _write_stamp(ctx: Context, name: str, status: str, detail: Mapping[str, Any]) -> None:
+    """Rewrite ``out/.stamps/<name>`` (atomically) so make sees the stage as up to date."""
+    text = arc.dumps({"stage": name, "status": status, "detail": detail}) + "\n"
+    arc.write_text_atomic(ctx.out / STAMP_DIR / name, text)
+
+
+def _call_stage(ctx: Context, s: StageSpec) -> dict[str, Any]:
+    """Run one stage's calls; return its entry of the run summary."""
+    t0 = time.perf_counter()
+    module = importlib.import_module(s.module)
+    fn = getattr(module, "run", None)
+    if not callable(fn):
+        raise PipelineError(f"module {s.module} has no run() function", field=s.name)
+    target = _target_path(ctx, s)
+    results: dict[str, Any] = {}
+    ran = False
+    for label, make_call in s.calls:
+        before_rec, before_fp = _records(target), _fingerprint(target)
+        arg, kwargs = make_call(ctx)
+        result = fn(arg, **kwargs)
+        results[label] = result
+        skipped = isinstance(result, Mapping) and bool(result.get("skipped"))
+        if s.target in ("archive", "floors"):
+            changed = _records(target) != before_rec
+        else:
+            changed = _fingerprint(target) != before_fp
+        ran = ran or (changed and not skipped)
+    entry: dict[str, Any] = {"stage": s.name, "status": "ran" if ran else "current",
+                             "seconds": round(time.perf_counter() - t0, 3)}
+    entry["summary"] = results[s.calls[0][0]] if len(s.calls) == 1 else results
+    return entry
+
+
+def failed_trials(archive_path: str | Path, /) -> list[dict[str, str]]:
+    """Trials recorded as failed at ingest, with their reasons (empty if no archive)."""
+    path = Path(archive_path)
+    if not path.exists() or not h5py.is_hdf5(path):
+        return []
+    with h5py.File(path, "r") as f:
+        return [{"trial_id": t, "reason": str(f["trials"][t].attrs.get("reason", ""))}
+                for t in arc.trial_ids(f, status="failed")]
+
+
+def run(session: str | Path, /, *, out: str | Path, config: cfgmod.Config | None = None,
+        from_stage: str | None = None, only: str | None = None,
+        force: bool = False) -> dict[str, Any]:
+    """Run the pipeline on ``session`` into the folder ``out``.
+
+    Parameters
+    ----------
+    session : path
+        The session folder (``session.toml``, ``manifest.csv``, trial files).
+    out : path
+        Output folder (created); see the module docstring for its layout.
+    config : Config, optional
+        All stage sections (defaults if None).
+    from_stage, only : str, optional
+        Run from this stage on, or only this stage.
+    force : bool
+        Rerun the selected stages even if they are current.
+
+    Returns
+    -------
+    dict
+        ``session``, ``out``, ``ok`` (no stage failed), ``stages`` (one entry per
+        selected stage: ``stage``, ``status``, ``seconds``, ``summary`` or ``reason``),
+        ``failed_trials`` (id and reason of every trial that failed at ingest).
+
+    Raises
+    ------
+    ConfigError
+        On an unknown stage name.
+    """
+    selected = select(from_stage=from_stage, only=only)
+    ctx = Context(Path(session), Path(out), config or cfgmod.Config(), force)
+    ctx.out.mkdir(parents=True, exist_ok=True)
+    status: dict[str, str] = {}
+    entries = []
+    for s in selected:
+        missing = [r for r in s.requires if not available(r)]
+        bad = [r for r in s.requires if status.get(r) in ("failed", "blocked")]
+        if not available(s.name):
+            entry = {"stage": s.name, "status": "not available",
+                     "reason": f"module {s.module} does not exist yet"}
+        elif missing:
+            entry = {"stage": s.name, "status": "blocked",
+                     "reason": f"needs {', '.join(missing)} (not available)"}
+        elif bad:
+            entry = {"stage": s.name, "status": "not run",
+                     "reason": f"an earlier stage did not complete: {', '.join(bad)}"}
+        else:
+            try:
+                entry = _call_stage(ctx, s)
+            except Exception as exc:  # noqa: BLE001 - one stage's bug must not hide the rest
+                # Recorded with its type and message; later stages that need it are "not run".
+                entry = {"stage": s.name, "status": "failed",
+                         "reason": f"{type(exc).__name__}: {exc}"}
+        status[s.name] = "blocked" if entry["status"] == "not run" else entry["status"]
+        if entry["status"] in ("ran", "current", "not available", "blocked"):
+            _write_stamp(ctx, s.name, entry["status"],
+                         {k: v for k, v in entry.items() if k in ("reason",)})
+        entries.append(entry)
+    return {"session": str(ctx.session), "out": str(ctx.out),
+            "ok": all(e["status"] not in ("failed", "not run") for e in entries),
+            "stages": entries, "failed_trials": failed_trials(ctx.archive)}
+
+
+def _brief(summary: Any) -> str:
+    """A few scalar facts of a stage summary for the one-line overview."""
+    if not isinstance(summary, Mapping):
+        return ""
+    facts = []
+    for k, v in summary.items():
+        if isinstance(v, bool) or k in ("skipped",):
+            continue
+        if isinstance(v, (int, float, str)) and len(str(v)) <= 40:
+            facts.append(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}")
+        if len(facts) == 4:
+            break
+    return ", ".join(facts)
+
+
+def text(result: Mapping[str, Any]) -> str:
+    """The short human summary ``pipeline run`` prints."""
+    lines = [f"session {result['session']} -> {result['out']}"]
+    for e in result["stages"]:
+        secs = f"{e['seconds']:7.1f} s" if "seconds" in e else " " * 9
+        detail = e.get("reason") or ""
+        if not detail and "summary" in e:
+            summ = e["summary"]
+            detail = (_brief(summ) if not all(isinstance(v, Mapping) for v in summ.values())
+                      else "; ".join(f"{k}: {_brief(v)}" for k, v in summ.items()))
+        lines.append(f"  {e['stage']:<10} {e['status']:<14}{secs}  {detail}".rstrip())
+        verdict = e.get("summary", {}).get("verdict") if isinstance(e.get("summary"),
+                                                                    Mapping) else None
+        if e["stage"] == "diagnose" and isinstance(verdict, Mapping):
+            effects = verdict.get("effects") or []
+            lines.append("    verdict: " + (" -> ".join(map(str, effects)) if effects
+                                           else "no named effect explains the gap")
+                         + f"; remaining gap {verdict.get('remaining_gap')}")
+    if result["failed_trials"]:
+        lines.append(f"  {len(result['failed_trials'])} trial(s) failed at ingest:")
+        lines += [f"    {t['trial_id']}: {t['reason']}" for t in result["failed_trials"]]
+    lines.append("ok" if result["ok"] else "FAILED (see the stages above)")
+    return "\n".join(lines)
+
+
+__all__ = ["STAGES", "STAGE_NAMES", "StageSpec", "run", "select", "spec", "available",
+           "failed_trials", "text"]

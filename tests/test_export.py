@@ -1,0 +1,160 @@
+"""Export stage (pipeline.stages.export): every channel, count and value of the archive."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import jsonschema
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from pipeline.config import ExportConfig
+from pipeline.errors import ArchiveError
+from pipeline.io import archive as arc
+from pipeline.io import mcaplog
+from pipeline.stages import export
+
+from _tiny_archive import make_archive
+
+
+@pytest.fixture()
+def tiny(tmp_path):
+    return make_archive(tmp_path / "tiny.h5")
+
+
+def test_every_channel_count_and_value_round_trips(tiny, tmp_path):
+    out = tmp_path / "s.mcap"
+    res = export.run(tiny, out=out, config=ExportConfig())
+    got = mcaplog.read(out)
+    assert res["messages"] == {k: len(v) for k, v in got.items()}
+    with h5py.File(tiny, "r") as f:
+        bases = export.time_bases(f, gap_s=1.0)
+        read_ids = arc.trial_ids(f)
+        all_ids = arc.trial_ids(f, status=None)
+        assert [m["trial_id"] for _, m in got["/trial"]] == all_ids
+        failed = [m for _, m in got["/trial"] if m["status"] == "failed"]
+        assert [m["trial_id"] for m in failed] == ["T02_03"]
+        assert "not a C3D file" in failed[0]["reason"]
+        n_plate = n_frames = 0
+        for tid in read_ids:
+            tr = arc.read_trial(f, tid)
+            origin = bases[tid][0]
+            plate = [(t, m) for t, m in got["/plate"] if m["trial_id"] == tid]
+            assert len(plate) == tr.plate.n
+            n_plate += tr.plate.n
+            for ch in ("Fx", "Fy", "Fz", "Mx", "My", "Mz", "COPx", "COPy"):
+                vals = np.array([np.nan if m[ch] is None else m[ch] for _, m in plate])
+                np.testing.assert_array_equal(vals, tr.plate[ch])  # exact, NaN where unloaded
+            times = np.array([t for t, _ in plate])
+            np.testing.assert_array_equal(times, np.round((origin + tr.plate.time) * 1e9))
+            frames = [m for _, m in got["/markers"] if m["trial_id"] == tid]
+            assert len(frames) == tr.markers.n
+            n_frames += tr.markers.n
+            for name, arr in tr.markers.data.items():
+                vals = np.array([[np.nan] * 3 if fr["markers"][name] is None else
+                                 [fr["markers"][name][c] for c in "xyz"] for fr in frames])
+                np.testing.assert_array_equal(vals, arr)
+            peaks = arc.read_dict(f["trials"][tid]["peaks"]) if "peaks" in f["trials"][tid] \
+                else {}
+            ev = {m["name"]: m["t"] for _, m in got["/events"] if m["trial_id"] == tid}
+            assert ev.get("impact") == arc.read_dict(f["trials"][tid]["screen"])["impact_time_s"]
+            for p in "ABCD":
+                assert ev.get(p) == peaks.get(f"t_{p}")
+        assert len(got["/plate"]) == n_plate and len(got["/markers"]) == n_frames
+        # models of the representative trial T02_02 (from the stored histories)
+        rep = "T02_02"
+        impact = arc.read_dict(f["trials"][rep]["screen"])["impact_time_s"]
+        for model, group in (("linear", "identify/linear"), ("bilinear", "identify/bilinear"),
+                             ("augmented", "diagnose/augmented")):
+            h = arc.read_dict(f[group]["history"]["T02"])
+            msgs = got[f"/model/{model}"]
+            assert len(msgs) == h["t"].size
+            assert all(m["trial_id"] == rep for _, m in msgs)
+            np.testing.assert_array_equal([m["plate_force"] for _, m in msgs], h["plate_force"])
+            if "child_force" in h:
+                np.testing.assert_array_equal([m["child_force"] for _, m in msgs],
+                                              h["child_force"])
+            else:
+                assert all(m["child_force"] is None for _, m in msgs)
+            assert_allclose([t for t, _ in msgs],
+                            (bases[rep][0] + impact + h["t"]) * 1e9, rtol=0, atol=1)
+            # residual = measured - simulated at the measured samples inside the history
+            tr = arc.read_trial(f, rep)
+            t_rel = tr.plate.time - impact
+            keep = (t_rel >= h["t"][0]) & (t_rel <= h["t"][-1])
+            res_msgs = got[f"/residual/{model}"]
+            assert len(res_msgs) == int(keep.sum())
+            meas = np.array([m["measured"] for _, m in res_msgs])
+            tare = tr.plate["Fz"][(tr.plate.time < impact - 0.002)
+                                  & (tr.plate.time >= impact - 0.102)].mean()
+            assert_allclose(meas, tr.plate["Fz"][keep] - tare, rtol=0, atol=1e-12)
+            sim = np.interp(t_rel[keep], h["t"], h["plate_force"])
+            assert_allclose([m["residual"] for _, m in res_msgs], meas - sim, rtol=0,
+                            atol=1e-12)
+    assert res["models"] == ["augmented", "bilinear", "linear"]
+
+
+def test_trials_have_distinct_non_overlapping_time_bases(tiny, tmp_path):
+    out = tmp_path / "s.mcap"
+    export.run(tiny, out=out)
+    got = mcaplog.read(out)
+    spans = {}
+    for topic in ("/plate", "/markers"):
+        for t, m in got[topic]:
+            lo, hi = spans.get(m["trial_id"], (t, t))
+            spans[m["trial_id"]] = (min(lo, t), max(hi, t))
+    ordered = sorted(spans.values())
+    for (lo1, hi1), (lo2, _hi2) in zip(ordered, ordered[1:]):
+        assert lo2 - hi1 >= 1e9  # at least the 1 s gap between trials
+    starts = {m["trial_id"]: m["log_offset_s"] for _, m in got["/trial"]}
+    for tid, (lo, _hi) in spans.items():
+        assert lo == round(starts[tid] * 1e9)
+
+
+def test_messages_validate_against_their_schemas(tiny, tmp_path):
+    from mcap.reader import make_reader
+
+    out = tmp_path / "s.mcap"
+    export.run(tiny, out=out)
+    seen, validators = set(), {}
+    with open(out, "rb") as fh:
+        for schema, channel, message in make_reader(fh).iter_messages():
+            msg = json.loads(message.data)
+            if schema.name not in validators:
+                validators[schema.name] = jsonschema.Draft202012Validator(json.loads(schema.data))
+            validators[schema.name].validate(msg)
+            assert msg["timestamp"]["sec"] * 10**9 + msg["timestamp"]["nsec"] == message.log_time
+            seen.add(channel.topic)
+    assert {"/trial", "/plate", "/markers", "/events", "/model/linear",
+            "/residual/linear", "/model/augmented"} <= seen
+
+
+def test_rerun_is_skipped_when_unchanged_and_redone_when_the_archive_changes(tiny, tmp_path):
+    out = tmp_path / "s.mcap"
+    first = export.run(tiny, out=out)
+    assert first["skipped"] is False
+    mtime = out.stat().st_mtime_ns
+    again = export.run(tiny, out=out)
+    assert again["skipped"] is True and out.stat().st_mtime_ns == mtime
+    assert again["messages"] == first["messages"]
+    assert export.run(tiny, out=out, config=ExportConfig(markers=False))["skipped"] is False
+    assert "/markers" not in mcaplog.read(out)
+    with arc.update(tiny) as f:
+        del f["diagnose"]
+    redo = export.run(tiny, out=out, config=ExportConfig(markers=False))
+    assert redo["skipped"] is False and "augmented" not in redo["models"]
+
+
+def test_archive_without_stage_groups_exports_raw_streams_only(tmp_path):
+    p = make_archive(tmp_path / "raw.h5", stages=())
+    res = export.run(p, out=tmp_path / "r.mcap")
+    assert set(res["messages"]) == {"/trial", "/plate", "/markers", "/events"}
+    assert res["messages"]["/events"] == 0 and res["models"] == []
+
+
+def test_missing_archive_is_a_clear_error(tmp_path):
+    with pytest.raises(ArchiveError, match="archive not found"):
+        export.run(tmp_path / "none.h5", out=tmp_path / "x.mcap")
+    assert not (tmp_path / "x.mcap").exists()

@@ -1,0 +1,156 @@
+"""Tests of pipeline.model.identification (search numerics, independent of the simulator).
+
+The evaluators here are analytic functions with a known minimum, so the tests check the
+search machinery itself: exhaustive grid exactness, chunk-independence of the result,
+bounded local refinement, the population search and the statistics.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from pipeline.errors import ModelError
+from pipeline.model import identification as ident
+
+DUMMY = 0.35
+
+
+def quad_eval(target_si):
+    """RSS-like bowl in SI parameter space around ``target_si`` (relative errors)."""
+
+    def ev(p):
+        return sum(((np.asarray(p[k]) - v) / v) ** 2 for k, v in target_si.items())
+
+    return ev
+
+
+def test_cost_samples_tares_and_selects_ten_samples():
+    fs = 1000.0
+    t = np.arange(0, 0.5, 1 / fs)
+    t_imp = 0.2503
+    f = np.full_like(t, 7.5)  # offset the tare must remove
+    after = t > t_imp
+    f[after] += 100.0 * np.exp(-(t[after] - t_imp) / 0.004)
+    st, meas, tare = ident.cost_samples(t, f, impact_time=t_imp, window=0.010)
+    assert_allclose(tare, 7.5, rtol=0, atol=1e-12)
+    assert len(st) == 10
+    assert_allclose(st, np.arange(1, 11) / fs - 0.0003, atol=1e-12)
+    assert_allclose(meas, 100.0 * np.exp(-st / 0.004), rtol=1e-12)
+
+
+def test_cost_samples_errors_name_the_problem():
+    t = np.arange(0, 0.1, 1e-3)
+    with pytest.raises(ModelError, match="no samples in the 0.01 s after impact"):
+        ident.cost_samples(t, np.zeros_like(t), impact_time=0.2)
+    with pytest.raises(ModelError, match="no pre-impact baseline samples"):
+        ident.cost_samples(t, np.zeros_like(t), impact_time=0.0)
+    f = np.zeros_like(t)
+    f[60] = np.nan
+    with pytest.raises(ModelError, match="NaN in the plate force inside the cost window"):
+        ident.cost_samples(t, f, impact_time=0.055)
+
+
+def test_space_maps_modal_to_si():
+    sp = ident.linear_space(dummy_mass=DUMMY)
+    p = sp.to_kernel(np.array([[0.6, 70.0, 0.25]]))
+    w = 2 * np.pi * 70.0
+    assert_allclose(p["mass"], [0.21], rtol=1e-14)
+    assert_allclose(p["stiffness"], [0.21 * w * w], rtol=1e-14)
+    assert_allclose(p["damping"], [2 * 0.25 * 0.21 * w], rtol=1e-14)
+    b = ident.bilinear_space(dummy_mass=DUMMY, x_max=2e-3, v_max=3.0)
+    q = b.to_kernel(np.array([[0.6, 70.0, 0.25, 0.5, 0.25, 1.1, 0.5]]))
+    assert_allclose([q["x_bl"][0], q["v_bl"][0], q["alpha_k"][0], q["alpha_c"][0]],
+                    [1e-3, 0.75, 1.1, 0.5], rtol=1e-14)
+    with pytest.raises(ModelError, match="bilinear space needs positive x_max and v_max"):
+        ident.bilinear_space(dummy_mass=DUMMY, x_max=0.0, v_max=1.0)
+    with pytest.raises(ModelError, match="bounds must satisfy lo < hi"):
+        ident.linear_space(dummy_mass=DUMMY, freq_range_hz=(10.0, 5.0))
+
+
+def test_grid_axis_counts_match_the_paper_grid():
+    assert len(ident.grid_axis(0.25, 1.0, 0.01)) == 76
+    assert len(ident.grid_axis(5.0, 200.0, 1.0)) == 196
+    assert len(ident.grid_axis(0.01, 0.70, 0.01)) == 70
+    ax = ident.grid_axis(0.0, 1.0, 0.3)
+    assert_allclose(ax, [0.0, 0.3, 0.6, 0.9, 1.0], atol=1e-12)
+    with pytest.raises(ModelError, match="need step > 0"):
+        ident.grid_axis(0.0, 1.0, 0.0)
+
+
+def test_grid_search_finds_grid_node_and_is_chunk_independent():
+    sp = ident.linear_space(dummy_mass=DUMMY)
+    axes = (ident.grid_axis(0.25, 1.0, 0.05), ident.grid_axis(5, 200, 5.0),
+            ident.grid_axis(0.01, 0.70, 0.03))
+    target = sp.to_kernel(np.array([[axes[0][7], axes[1][13], axes[2][5]]]))
+    ev = quad_eval({k: float(v[0]) for k, v in target.items()})
+    a = ident.grid_search(sp, axes, ev, chunk=1000)
+    b = ident.grid_search(sp, axes, ev, chunk=37)  # different chunking, same answer
+    assert a.best_index == (7, 13, 5)
+    assert_allclose(a.best_cost, 0.0, atol=1e-24)
+    np.testing.assert_array_equal(a.cost, b.cost)
+    # Profiles: minimum over the other axes; zero at the true node.
+    prof = a.profiles()
+    assert prof[1].argmin() == 13 and prof[1].shape == (len(axes[1]),)
+
+
+def test_grid_search_rejects_wrong_length():
+    sp = ident.linear_space(dummy_mass=DUMMY)
+    axes = (np.array([0.5]), np.array([50.0, 60.0]), np.array([0.1]))
+    with pytest.raises(ModelError, match="evaluator returned 1 costs for 2 sets"):
+        ident.grid_search(sp, axes, lambda p: np.zeros(1))
+
+
+def test_refine_reaches_off_grid_minimum_within_bounds():
+    sp = ident.linear_space(dummy_mass=DUMMY)
+    truth = np.array([0.613, 71.37, 0.2437])
+    tsi = {k: float(v[0]) for k, v in sp.to_kernel(truth[None, :]).items()}
+    ev = quad_eval(tsi)
+    r = ident.refine(sp, np.array([0.6, 70.0, 0.25]), lambda x: float(ev(sp.to_kernel(x[None]))[0]))
+    assert_allclose(r.x, truth, rtol=1e-4)
+    # Extra coordinate (e.g. a time offset) is returned separately.
+    r2 = ident.refine(sp, truth, lambda x: float(ev(sp.to_kernel(x[None, :3]))[0])
+                      + (x[3] - 1e-4) ** 2 * 1e6, extra_bounds=[(-5e-4, 5e-4)], extra_x0=[0.0])
+    assert_allclose(r2.offset, 1e-4, atol=2e-6)
+
+
+def test_population_search_is_deterministic_and_global():
+    sp = ident.bilinear_space(dummy_mass=DUMMY, x_max=2e-3, v_max=3.0)
+    truth = np.array([0.55, 90.0, 0.3, 0.4, 0.6, 2.0, 0.7])
+    tsi = {k: float(v[0]) for k, v in sp.to_kernel(truth[None, :]).items()}
+    ev = quad_eval(tsi)
+    runs = ident.population_search(sp, ev, seeds=[1, 2], popsize=10, maxiter=300)
+    again = ident.population_search(sp, ev, seeds=[1, 2], popsize=10, maxiter=300)
+    for r, s in zip(runs, again):
+        np.testing.assert_array_equal(r["x"], s["x"])
+    for r in runs:
+        assert_allclose(r["x"], truth, rtol=2e-2)
+    # A mapper that reverses the order of work and restores it gives the same result.
+    def odd_map(fn, items):
+        res = [fn(i) for i in reversed(items)]
+        return list(reversed(res))
+    other = ident.population_search(sp, ev, seeds=[1, 2], popsize=10, maxiter=300,
+                                    mapper=odd_map)
+    np.testing.assert_array_equal(other[0]["x"], runs[0]["x"])
+
+
+def test_spread_statistics_and_correlation():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=200)
+    s = np.column_stack([a, 2 * a + 0.01 * rng.normal(size=200), rng.normal(size=200)])
+    out = ident.spread(s, ["a", "b", "c"])
+    assert out["n"] == 200
+    assert_allclose(out["parameters"]["a"]["std"], np.std(a, ddof=1), rtol=1e-12)
+    c = np.asarray(out["correlation"])
+    assert c[0, 1] > 0.999 and abs(c[0, 2]) < 0.2
+
+
+def test_local_curvature_recovers_quadratic_covariance():
+    # cost = sum((x - x0)^2 / s_i^2) * k: Hessian diag 2k/s_i^2
+    x0 = np.array([1.0, 2.0])
+    sd = np.array([0.1, 0.5])
+    out = ident.local_curvature(lambda x: float(np.sum(((x - x0) / sd) ** 2)) + 8.0, x0,
+                                n_samples=10)
+    s2 = 8.0 / 8
+    assert_allclose(out["std"], np.sqrt(s2) * sd, rtol=1e-4)
