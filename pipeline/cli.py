@@ -247,7 +247,7 @@ app.add_typer(floors_app, name="floors")
 @guarded
 def floors_cmd(ctx: typer.Context,
                config: Optional[Path] = typer.Option(None, "--config", help="TOML config file "
-                                                     "([floors] section: grids, dt, windows)."),
+                                                     "(its floors table: grids, dt, windows)."),
                out: Path = typer.Option(Path("out/floors.h5"), "--out",
                                         help="HDF5 archive to write (its own file; an existing "
                                              "archive gets its /floors group replaced)."),

@@ -211,6 +211,10 @@ class DiagnoseConfig:
     """Held-out trials drawn per drop height (0: all accepted ones not used to fit)."""
     dt: float = 1e-5
     """Kernel time step in s."""
+    max_shift_s: float = 0.001
+    """Largest shift of the model curve against a trial's detected impact instant when the
+    gap is measured, in s (the instant is a nuisance: its detection bias depends on the
+    rise of the force); 0 disables the alignment."""
     coupling: str = "monolithic"
     """Time stepping of the fitted models ('monolithic' keeps the staggered scheme's
     one-step lag out of the gap)."""

@@ -107,7 +107,9 @@ def test_archive_groups_follow_contract_and_schema(fresh):
             a = f["trials"][tid]["screen"].attrs
             assert a["verdict"] in ("accepted", "rejected", "cannot_judge")
             assert bool(a["accepted"]) == (a["verdict"] == "accepted")
-            json.loads(a["reasons__json"]) and json.loads(a["limb_evidence__json"])
+            assert isinstance(json.loads(a["reasons__json"]), list)
+            assert set(json.loads(a["limb_evidence__json"])) >= {
+                "markers", "plate_second_rise", "plate_cop_jump", "fired"}
         assert "screen" not in f["trials"]["T02_99"]
         jsonschema.validate(describe(f), SCHEMA)
         rec = arc.stage_record(f, "screen")

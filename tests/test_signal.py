@@ -49,9 +49,9 @@ def test_robust_noise_quantised_baseline_uses_quantile():
     level, sigma = S.robust_noise(x)
     assert level == 0.0
     assert_allclose(sigma, 0.0, atol=1e-12)  # 75th percentile is still 0: the floor applies
-    x[::3] = 0.1
+    x[::3] = 0.1  # now 47 % sit one LSB up: MAD still 0, the 75th percentile is 1 LSB
     level, sigma = S.robust_noise(x)
-    assert sigma > 0.0
+    assert_allclose(sigma, 0.1 / 1.1503493803760079, rtol=1e-12)
 
 
 def test_robust_noise_too_few_samples():

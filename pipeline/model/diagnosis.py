@@ -98,6 +98,8 @@ class Settings:
     max_effects: int = 3
     g: float = 9.81
     rate: float = 1000.0
+    max_shift: float = 0.001
+    shift_step: float = 5e-6
     mass_range_frac: tuple[float, float] = (0.25, 1.0)
     freq_range_hz: tuple[float, float] = (5.0, 200.0)
     zeta_range: tuple[float, float] = (0.01, 0.70)
@@ -195,10 +197,40 @@ class Simulator:
                      duration=float(grid[-1]) + h, sample_times=grid, return_samples=True,
                      g=self.settings.g, **self.flags)
         preds = []
+        smax = self.settings.max_shift
         for j, tr in enumerate(trials):
-            y = np.interp(tr.t, grid, out.samples[j])
-            preds.append(np.where(tr.t >= 0.0, y, 0.0))
+            if smax > 0:
+                preds.append(aligned(tr, grid, out.samples[j], max_shift=smax,
+                                     step=self.settings.shift_step,
+                                     start=-self.settings.pre,
+                                     stop=self.settings.eval_window))
+            else:
+                y = np.interp(tr.t, grid, out.samples[j])
+                preds.append(np.where(tr.t >= 0.0, y, 0.0))
         return preds
+
+
+def aligned(trial: TrialData, grid: np.ndarray, curve: np.ndarray, /, *, max_shift: float,
+            step: float, start: float, stop: float) -> np.ndarray:
+    """The model curve at ``trial.t + tau`` with the shift ``|tau| <= max_shift`` (s) that
+    best matches the measured samples in ``[start, stop]``.
+
+    The impact instant is a nuisance: the screen detects it on the measured signal, and
+    its bias depends on how the force rises (a sensor low-pass, a softer contact, the drop
+    height all change it), so every model is compared with every trial at its best
+    alignment. ``curve`` is the simulated plate force on the step ``grid`` (from 0 s);
+    it is 0 before contact.
+    """
+    taus = np.arange(-max_shift, max_shift + 0.5 * step, step)
+    m = trial.mask(start=start, stop=stop)
+    tt = trial.t[m][None, :] + taus[:, None]
+    y = np.where(tt >= 0.0, np.interp(tt, grid, curve), 0.0)
+    sse = np.sum((trial.measured[m][None, :] - y) ** 2, axis=1)
+    # prefer the smallest |tau| among equal costs (argmin over |tau|-sorted order)
+    order = np.argsort(np.abs(taus), kind="stable")
+    tau = float(taus[order[int(np.argmin(sse[order]))]])
+    t = trial.t + tau
+    return np.where(t >= 0.0, np.interp(t, grid, curve), 0.0)
 
 
 def relative_scales(spec: fx.ModelSpec, x: np.ndarray, /, *, ctx: fx.ModelContext,

@@ -427,6 +427,151 @@ def _run(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples, chu
             out[_O_RSS, j] = rss[jj]
 
 
+# ----------------------------------------------------------------------------- fast path
+# The hot loops of the fast path are small separate functions with straight-line bodies
+# (both operands loaded before a select, no short-circuit logic, no values live after the
+# loop) so that LLVM vectorises them over the chunk's sets.
+@njit(cache=True)
+def _fp_mode(nc, nclip, xh, vh, xf, vf, k1, k2, c1, c2, xbl, vbl, phase,
+             kks, ccs, mcs, ons, fis, ds, dds, event):
+    for jj in range(nc):
+        d = xh[jj] - xf[jj]
+        dd = vh[jj] - vf[jj]
+        kb = abs(d) > xbl[jj]
+        cb = abs(dd) > vbl[jj]
+        a1 = k1[jj]; a2 = k2[jj]; b1 = c1[jj]; b2 = c2[jj]
+        kk = a2 if kb else a1
+        cc = b2 if cb else b1
+        fi = kk * d + cc * dd
+        on = ((d > 0.0) & ((fi > 0.0) | nclip)) | ((d == 0.0) & (dd > 0.0))
+        ph = phase[jj]
+        event[jj] = ((ph == 0) & on) | ((ph == 1) & (~on))
+        kks[jj] = kk
+        ccs[jj] = cc
+        mcs[jj] = (2 if kb else 0) + (1 if cb else 0)
+        ons[jj] = on
+        fis[jj] = fi
+        ds[jj] = d
+        dds[jj] = dd
+
+
+@njit(cache=True)
+def _fp_mono(nc, h, g, nclip, rigid, xh, vh, xf, vf, xho, vho, xfo, vfo, imh, mh, imf, kf, cf,
+             q0, q1, q2, q3, q4, ih0, ih1, ih2, ih3, ih4, kks, ccs, mcs, ons, ds, dds,
+             redo, fout, praw):
+    bnm = 0.25 * h * h
+    gnm = 0.5 * h
+    for jj in range(nc):
+        on = ons[jj]
+        kk = kks[jj]; cc = ccs[jj]; mc = mcs[jj]
+        kon = kk if on else 0.0
+        con = cc if on else 0.0
+        d = ds[jj]; dd = dds[jj]
+        F0 = kon * d + con * dd
+        xh0 = xh[jj]; vh0 = vh[jj]; xf0 = xf[jj]; vf0 = vf[jj]
+        a0 = q0[jj]; a1 = q1[jj]; a2 = q2[jj]; a3 = q3[jj]; a4 = q4[jj]
+        b0 = ih0[jj]; b1 = ih1[jj]; b2 = ih2[jj]; b3 = ih3[jj]; b4 = ih4[jj]
+        qa = a4 if mc == 3 else a3
+        qb = a2 if mc == 1 else a1
+        q = qa if mc >= 2 else qb
+        q = q if on else a0
+        ia = b4 if mc == 3 else b3
+        ib = b2 if mc == 1 else b1
+        ihh = ia if mc >= 2 else ib
+        ihh = ihh if on else b0
+        e = gnm * con + bnm * kon
+        ah0 = g - F0 * imh[jj]
+        xht = xh0 + h * vh0 + bnm * ah0
+        vht = vh0 + gnm * ah0
+        kfj = kf[jj]; cfj = cf[jj]
+        af0 = (F0 - kfj * xf0 - cfj * vf0) * imf[jj]
+        xft = xf0 + h * vf0 + bnm * af0
+        vft = vf0 + gnm * af0
+        Ft = kon * (xht - xft) + con * (vht - vft)
+        rh = mh[jj] * g - Ft
+        rf = Ft - kfj * xft - cfj * vft
+        ahn = (rh + e * q * rf) * ihh
+        afn = (rf + e * ahn) * q
+        xh1 = xht + bnm * ahn
+        vh1 = vht + gnm * ahn
+        xf1 = xft + bnm * afn
+        vf1 = vft + gnm * afn
+        d1 = xh1 - xf1
+        F1 = kk * d1 + cc * (vh1 - vf1)
+        c_on = (d1 < 0.0) | ((~nclip) & (F1 < 0.0))
+        c_off = (d1 > 0.0) & (nclip | (F1 > 0.0))
+        redo[jj] = c_on if on else c_off
+        fo = F1 if on else 0.0
+        fout[jj] = fo
+        pp = kfj * xf1 + cfj * vf1
+        praw[jj] = fo if rigid else pp
+        xho[jj] = xh0; vho[jj] = vh0; xfo[jj] = xf0; vfo[jj] = vf0
+        xh[jj] = xh1; vh[jj] = vh1; xf[jj] = xf1; vf[jj] = vf1
+
+
+@njit(cache=True)
+def _fp_stag(nc, h, g, nclip, rigid, xh, vh, xf, vf, imh, mh, imf, kf, cf, iP, kks, ccs, ons,
+             ds, dds, Pprev, fout, praw):
+    bnm = 0.25 * h * h
+    gnm = 0.5 * h
+    for jj in range(nc):
+        on = ons[jj]
+        kk = kks[jj]; cc = ccs[jj]
+        kon = kk if on else 0.0
+        con = cc if on else 0.0
+        d = ds[jj]; dd = dds[jj]
+        F0 = kon * d + con * dd
+        xh0 = xh[jj]; vh0 = vh[jj]; xf0 = xf[jj]; vf0 = vf[jj]
+        mhj = mh[jj]
+        ah0 = g - F0 * imh[jj]
+        xht = xh0 + h * vh0 + bnm * ah0
+        vht = vh0 + gnm * ah0
+        ihh = 1.0 / (mhj + gnm * con + bnm * kon)
+        Ft = kon * (xht - xf0) + con * (vht - vf0)
+        ahn = (mhj * g - Ft) * ihh
+        xh1 = xht + bnm * ahn
+        vh1 = vht + gnm * ahn
+        d1 = xh1 - xf0
+        Fl = kk * d1 + cc * (vh1 - vf0)
+        Fi = Fl if on else 0.0
+        s2 = (d1 > 0.0) & (nclip | (Fi > 0.0))
+        Pi = Fi if s2 else 0.0
+        kfj = kf[jj]; cfj = cf[jj]
+        af0 = (Pprev[jj] - kfj * xf0 - cfj * vf0) * imf[jj]
+        xft = xf0 + h * vf0 + bnm * af0
+        vft = vf0 + gnm * af0
+        afn = (Pi - cfj * vft - kfj * xft) * iP[jj]
+        xf1 = xft + bnm * afn
+        vf1 = vft + gnm * afn
+        Pprev[jj] = Pi
+        fout[jj] = Fi
+        pp = kfj * xf1 + cfj * vf1
+        praw[jj] = Pi if rigid else pp
+        xh[jj] = xh1; vh[jj] = vh1; xf[jj] = xf1; vf[jj] = vf1
+
+
+@njit(cache=True)
+def _fp_peaks(nc, ti, fout, praw, pkc, tpc, pkp, tpp, yprev_out):
+    for jj in range(nc):
+        fo = fout[jj]
+        y = praw[jj]
+        pc = pkc[jj]; tc = tpc[jj]; pp = pkp[jj]; tp = tpp[jj]
+        up_c = fo > pc
+        up_p = y > pp
+        pkc[jj] = fo if up_c else pc
+        tpc[jj] = ti if up_c else tc
+        pkp[jj] = y if up_p else pp
+        tpp[jj] = ti if up_p else tp
+
+
+@njit(cache=True)
+def _fp_count(nc, flags):
+    s = 0
+    for jj in range(nc):
+        s += 1 if flags[jj] else 0
+    return s
+
+
 @njit(cache=True, parallel=True)
 def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples, chunk):
     """Fast path for the one-body child, Kelvin-Voigt contact, no sensor (linear or
@@ -445,6 +590,7 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
     early = flags[3] != 0
     rec = flags[4] != 0
     have_meas = flags[5] != 0
+    nclip = not clip
     n_samp = s_idx.shape[0]
     meas_rows = measured.shape[0]
     bnm = 0.25 * h * h
@@ -498,7 +644,7 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
                     ih3[jj] = ihv; q3[jj] = q
                 else:
                     ih4[jj] = ihv; q4[jj] = q
-        # state at t_{i-1}, the start-of-step copy for recomputation, per-step outputs
+        # state at t_{i-1}, the start-of-step copy for recomputation, per-step values
         xh = np.zeros(nc); vh = np.empty(nc); xf = np.zeros(nc); vf = np.zeros(nc)
         xho = np.zeros(nc); vho = np.zeros(nc); xfo = np.zeros(nc); vfo = np.zeros(nc)
         kks = np.zeros(nc); ccs = np.zeros(nc); ons = np.zeros(nc, np.bool_)
@@ -509,6 +655,7 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
         tpc = np.zeros(nc); tpp = np.zeros(nc)
         phase = np.zeros(nc, np.int64); tstart = np.zeros(nc); dur = np.zeros(nc)
         fip = np.zeros(nc); dp = np.zeros(nc); fis = np.zeros(nc); ds = np.zeros(nc)
+        dds = np.zeros(nc)
         event = np.zeros(nc, np.bool_)
         rss = np.zeros(nc)
         for jj in range(nc):
@@ -536,91 +683,11 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
                         break
                 if all_done:
                     break
-            # ---- (1) contact state and coefficients from the state at t_{i-1}; the
-            # step itself (vector loop)
-            any_event = False
-            any_redo = False
-            for jj in range(nc):
-                d = xh[jj] - xf[jj]
-                dd = vh[jj] - vf[jj]
-                kb = abs(d) > xbl[jj]
-                cb = abs(dd) > vbl[jj]
-                kk = k2[jj] if kb else k1[jj]
-                cc = c2[jj] if cb else c1[jj]
-                fi = kk * d + cc * dd
-                on = (d > 0.0 and (fi > 0.0 or not clip)) or (d == 0.0 and dd > 0.0)
-                ev = (phase[jj] == 0 and on) or (phase[jj] == 1 and not on)
-                event[jj] = ev
-                any_event |= ev
-                fis[jj] = fi
-                ds[jj] = d
-                mc = (3 if cb else 2) if kb else (1 if cb else 0)  # 0..3 -> modes 1..4
-                kks[jj] = kk
-                ccs[jj] = cc
-                mcs[jj] = mc
-                if i == 0 or i == n_steps + 1:
-                    f0 = (kk * d + cc * dd) if on else 0.0
-                    fout[jj] = f0
-                    praw[jj] = f0 if rigid else 0.0
-                    Pprev[jj] = f0
-                    redo[jj] = False
-                    continue
-                kon = kk if on else 0.0
-                con = cc if on else 0.0
-                F0 = kon * d + con * dd
-                xh0 = xh[jj]; vh0 = vh[jj]; xf0 = xf[jj]; vf0 = vf[jj]
-                ah0 = g - F0 * imh[jj]
-                xht = xh0 + h * vh0 + bp * ah0
-                vht = vh0 + gp * ah0
-                if mono:
-                    e = gnm * con + bnm * kon
-                    q = (q4[jj] if mc == 3 else q3[jj]) if mc >= 2 else (q2[jj] if mc == 1 else q1[jj])
-                    ihh = (ih4[jj] if mc == 3 else ih3[jj]) if mc >= 2 else (ih2[jj] if mc == 1 else ih1[jj])
-                    q = q if on else q0[jj]
-                    ihh = ihh if on else ih0[jj]
-                    af0 = (F0 - kf[jj] * xf0 - cf[jj] * vf0) * imf[jj]
-                    xft = xf0 + h * vf0 + bp * af0
-                    vft = vf0 + gp * af0
-                    Ft = kon * (xht - xft) + con * (vht - vft)
-                    rh = mh[jj] * g - Ft
-                    rf = Ft - kf[jj] * xft - cf[jj] * vft
-                    ahn = (rh + e * q * rf) * ihh
-                    afn = (rf + e * ahn) * q
-                    xh1 = xht + bnm * ahn; vh1 = vht + gnm * ahn
-                    xf1 = xft + bnm * afn; vf1 = vft + gnm * afn
-                    d1 = xh1 - xf1
-                    F1 = kk * d1 + cc * (vh1 - vf1)
-                    contra = ((d1 < 0.0) or (clip and F1 < 0.0)) if on else \
-                        ((d1 > 0.0) and ((not clip) or F1 > 0.0))
-                    redo[jj] = contra
-                    any_redo |= contra
-                    ons[jj] = on
-                    fo = F1 if on else 0.0
-                    fout[jj] = fo
-                    praw[jj] = fo if rigid else kf[jj] * xf1 + cf[jj] * vf1
-                else:
-                    ihh = 1.0 / (mh[jj] + gnm * con + bnm * kon)
-                    Ft = kon * (xht - xf0) + con * (vht - vf0)
-                    rh = mh[jj] * g - Ft
-                    ahn = rh * ihh
-                    xh1 = xht + bnm * ahn; vh1 = vht + gnm * ahn
-                    d1 = xh1 - xf0
-                    Fi = (kk * d1 + cc * (vh1 - vf0)) if on else 0.0
-                    s2 = (d1 > 0.0) and ((not clip) or Fi > 0.0)
-                    Pi = Fi if s2 else 0.0
-                    af0 = (Pprev[jj] - kf[jj] * xf0 - cf[jj] * vf0) * imf[jj]
-                    xft = xf0 + h * vf0 + bp * af0
-                    vft = vf0 + gp * af0
-                    afn = (Pi - cf[jj] * vft - kf[jj] * xft) * iP[jj]
-                    xf1 = xft + bnm * afn; vf1 = vft + gnm * afn
-                    Pprev[jj] = Pi
-                    fout[jj] = Fi
-                    praw[jj] = Pi if rigid else kf[jj] * xf1 + cf[jj] * vf1
-                    redo[jj] = False
-                xho[jj] = xh0; vho[jj] = vh0; xfo[jj] = xf0; vfo[jj] = vf0
-                xh[jj] = xh1; vh[jj] = vh1; xf[jj] = xf1; vf[jj] = vf1
-            # ---- (2) first-contact-phase tracking at index i-1 (rare: scalar loop)
-            if any_event:
+            # (1) contact state and coefficients from the state at t_{i-1} (vector loop)
+            _fp_mode(nc, nclip, xh, vh, xf, vf, k1, k2, c1, c2, xbl, vbl, phase,
+                     kks, ccs, mcs, ons, fis, ds, dds, event)
+            # (2) first-contact-phase tracking at index i-1 (rare: scalar loop)
+            if _fp_count(nc, event) > 0:
                 iprev = i - 1 if i > 0 else 0
                 for jj in range(nc):
                     if not event[jj]:
@@ -643,67 +710,71 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
                             frac = 1.0
                         dur[jj] = (iprev - 1 + frac) * h - tstart[jj]
                         phase[jj] = 2
-            for jj in range(nc):
-                fip[jj] = fis[jj]
-                dp[jj] = ds[jj]
+            tmp = fip; fip = fis; fis = tmp
+            tmp = dp; dp = ds; ds = tmp
             if i == n_steps + 1:
                 break
-            # ---- (3) recompute the step once with the other contact state (rare)
-            if any_redo:
+            if i == 0:
                 for jj in range(nc):
-                    if not redo[jj]:
-                        continue
-                    on = not ons[jj]
-                    kk = kks[jj]
-                    cc = ccs[jj]
-                    mc = mcs[jj]
-                    kon = kk if on else 0.0
-                    con = cc if on else 0.0
-                    xh0 = xho[jj]; vh0 = vho[jj]; xf0 = xfo[jj]; vf0 = vfo[jj]
-                    d = xh0 - xf0
-                    dd = vh0 - vf0
-                    F0 = kon * d + con * dd
-                    if on:
-                        e = gnm * con + bnm * kon
-                        if mc == 0:
-                            q = q1[jj]; ihh = ih1[jj]
-                        elif mc == 1:
-                            q = q2[jj]; ihh = ih2[jj]
-                        elif mc == 2:
-                            q = q3[jj]; ihh = ih3[jj]
+                    f0 = (kks[jj] * dp[jj] + ccs[jj] * dds[jj]) if ons[jj] else 0.0
+                    fout[jj] = f0
+                    praw[jj] = f0 if rigid else 0.0
+                    Pprev[jj] = f0
+            elif mono:
+                _fp_mono(nc, h, g, nclip, rigid, xh, vh, xf, vf, xho, vho, xfo, vfo, imh, mh,
+                         imf, kf, cf, q0, q1, q2, q3, q4, ih0, ih1, ih2, ih3, ih4, kks, ccs,
+                         mcs, ons, dp, dds, redo, fout, praw)
+                # (3) recompute the step once with the other contact state (rare)
+                if _fp_count(nc, redo) > 0:
+                    for jj in range(nc):
+                        if not redo[jj]:
+                            continue
+                        on = not ons[jj]
+                        kk = kks[jj]
+                        cc = ccs[jj]
+                        mc = mcs[jj]
+                        kon = kk if on else 0.0
+                        con = cc if on else 0.0
+                        xh0 = xho[jj]; vh0 = vho[jj]; xf0 = xfo[jj]; vf0 = vfo[jj]
+                        d = xh0 - xf0
+                        dd = vh0 - vf0
+                        F0 = kon * d + con * dd
+                        if on:
+                            e = gnm * con + bnm * kon
+                            if mc == 0:
+                                q = q1[jj]; ihh = ih1[jj]
+                            elif mc == 1:
+                                q = q2[jj]; ihh = ih2[jj]
+                            elif mc == 2:
+                                q = q3[jj]; ihh = ih3[jj]
+                            else:
+                                q = q4[jj]; ihh = ih4[jj]
                         else:
-                            q = q4[jj]; ihh = ih4[jj]
-                    else:
-                        e = 0.0
-                        q = q0[jj]; ihh = ih0[jj]
-                    ah0 = g - F0 * imh[jj]
-                    xht = xh0 + h * vh0 + bp * ah0
-                    vht = vh0 + gp * ah0
-                    af0 = (F0 - kf[jj] * xf0 - cf[jj] * vf0) * imf[jj]
-                    xft = xf0 + h * vf0 + bp * af0
-                    vft = vf0 + gp * af0
-                    Ft = kon * (xht - xft) + con * (vht - vft)
-                    rh = mh[jj] * g - Ft
-                    rf = Ft - kf[jj] * xft - cf[jj] * vft
-                    ahn = (rh + e * q * rf) * ihh
-                    afn = (rf + e * ahn) * q
-                    xh1 = xht + bnm * ahn; vh1 = vht + gnm * ahn
-                    xf1 = xft + bnm * afn; vf1 = vft + gnm * afn
-                    F1 = kk * (xh1 - xf1) + cc * (vh1 - vf1)
-                    fo = F1 if on else 0.0
-                    fout[jj] = fo
-                    praw[jj] = fo if rigid else kf[jj] * xf1 + cf[jj] * vf1
-                    xh[jj] = xh1; vh[jj] = vh1; xf[jj] = xf1; vf[jj] = vf1
-            # ---- (4) peaks (vector loop) and samples (only at sample steps)
-            for jj in range(nc):
-                fo = fout[jj]
-                y = praw[jj]
-                nc_ = fo > pkc[jj]
-                pkc[jj] = fo if nc_ else pkc[jj]
-                tpc[jj] = ti if nc_ else tpc[jj]
-                np_ = y > pkp[jj]
-                pkp[jj] = y if np_ else pkp[jj]
-                tpp[jj] = ti if np_ else tpp[jj]
+                            e = 0.0
+                            q = q0[jj]; ihh = ih0[jj]
+                        ah0 = g - F0 * imh[jj]
+                        xht = xh0 + h * vh0 + bp * ah0
+                        vht = vh0 + gp * ah0
+                        af0 = (F0 - kf[jj] * xf0 - cf[jj] * vf0) * imf[jj]
+                        xft = xf0 + h * vf0 + bp * af0
+                        vft = vf0 + gp * af0
+                        Ft = kon * (xht - xft) + con * (vht - vft)
+                        rh = mh[jj] * g - Ft
+                        rf = Ft - kf[jj] * xft - cf[jj] * vft
+                        ahn = (rh + e * q * rf) * ihh
+                        afn = (rf + e * ahn) * q
+                        xh1 = xht + bnm * ahn; vh1 = vht + gnm * ahn
+                        xf1 = xft + bnm * afn; vf1 = vft + gnm * afn
+                        F1 = kk * (xh1 - xf1) + cc * (vh1 - vf1)
+                        fo = F1 if on else 0.0
+                        fout[jj] = fo
+                        praw[jj] = fo if rigid else kf[jj] * xf1 + cf[jj] * vf1
+                        xh[jj] = xh1; vh[jj] = vh1; xf[jj] = xf1; vf[jj] = vf1
+            else:
+                _fp_stag(nc, h, g, nclip, rigid, xh, vh, xf, vf, imh, mh, imf, kf, cf, iP,
+                         kks, ccs, ons, dp, dds, Pprev, fout, praw)
+            # (4) peaks (vector loop) and samples (only at sample steps)
+            _fp_peaks(nc, ti, fout, praw, pkc, tpc, pkp, tpp, yprev)
             if k_next < n_samp and s_idx[k_next] == i:
                 for jj in range(nc):
                     kk2 = k_next
@@ -718,8 +789,7 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
                         kk2 += 1
                 while k_next < n_samp and s_idx[k_next] == i:
                     k_next += 1
-            for jj in range(nc):
-                yprev[jj] = praw[jj]
+            tmp = yprev; yprev = praw; praw = tmp
         for jj in range(nc):
             j = j0 + jj
             out[_O_PKC, j] = pkc[jj]
@@ -728,7 +798,6 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
             out[_O_TPP, j] = tpp[jj]
             out[_O_DUR, j] = 0.0 if phase[jj] == 0 else (np.nan if phase[jj] == 1 else dur[jj])
             out[_O_RSS, j] = rss[jj]
-
 
 def _broadcast_params(params: Mapping[str, Any], *, rigid: bool, bilinear: bool, hunt: bool,
                       two_body: bool, sensor: bool) -> tuple[np.ndarray, int]:

@@ -11,10 +11,13 @@ Methods (paper §2, Fig. 1, Fig. 2)
   rise above ``level + k_sigma * sigma`` (found walking back from the peak, so isolated noise
   spikes in the baseline do not trigger it). The window first ends where the force is
   last below 10 % of its pre-peak range and is moved earlier, to end just before the onset
-  found, until the onset no longer falls inside it. The sub-sample instant comes from a fit of the rising edge,
-  ``F(t) = level + sum_j a_j (t - t0)^j`` (j = 1..order) to the first samples above the band,
-  solved for ``t0`` (variable projection: linear in ``a``, a bounded 1-D search in ``t0``),
-  i.e. a back-extrapolation of the edge to the baseline.
+  found, until the onset no longer falls inside it. A first sub-sample instant comes from
+  a fit of the rising edge, ``F(t) = level + sum_j a_j (t - t0)^j`` (j = 1..order) to the
+  first samples above the band, solved for ``t0`` (variable projection: linear in ``a``, a
+  bounded 1-D search in ``t0``), i.e. a back-extrapolation of the edge to the baseline.
+  A drop on a force plate rises to its peak in one or two 1 kHz samples, too few for an
+  edge fit; there the screen stage takes ``t0`` of the pulse fit below, which uses the
+  whole A-D shape.
 * **Phases** (:func:`impact_phases`): A is the onset, B the largest sample of the impulse,
   D the first crossing below the baseline level after B (the plate goes into tension;
   interpolated linearly between the two samples), C the highest other local maximum between

@@ -100,7 +100,7 @@ def _meta_float(meta: Mapping[str, Any], table: str, key: str, file: str) -> flo
     return v
 
 
-def context(f: h5py.File, /) -> fx.ModelContext:
+def context(f: h5py.File, /, *, dt: float = 1e-5) -> fx.ModelContext:
     """Session facts: dummy mass and the datasheet plate (session.toml).
 
     Raises
@@ -113,7 +113,8 @@ def context(f: h5py.File, /) -> fx.ModelContext:
     return fx.ModelContext(dummy_mass=_meta_float(meta, "dummy", "mass_kg", fn),
                            plate_mass=_meta_float(meta, "plate", "top_mass_kg", fn),
                            plate_freq_hz=_meta_float(meta, "plate", "natural_frequency_hz", fn),
-                           plate_zeta=_meta_float(meta, "plate", "damping_ratio", fn))
+                           plate_zeta=_meta_float(meta, "plate", "damping_ratio", fn),
+                           dt=dt)
 
 
 def trial_data(f: h5py.File, trial_id: str, /, *, config: DiagnoseConfig) -> dg.TrialData:
@@ -181,7 +182,7 @@ def load_problem(f: h5py.File, /, *, config: DiagnoseConfig
     ArchiveError
         If an earlier stage has not run or too few trials are usable.
     """
-    ctx = context(f)
+    ctx = context(f, dt=config.dt)
     test = _ident_test(f, config)
     rp = f"tests/{test}/represent"
     if rp not in f:
@@ -231,7 +232,8 @@ def settings(config: DiagnoseConfig, *, rate: float = 1000.0) -> dg.Settings:
                        pre=config.pre_s, dt=config.dt, coupling=config.coupling, z=config.z,
                        min_shrink_pct=config.min_shrink_pct, popsize=config.popsize,
                        maxiter=config.maxiter, refine_maxiter=config.refine_maxiter,
-                       seed=config.seed, max_effects=config.max_effects, rate=rate)
+                       seed=config.seed, max_effects=config.max_effects, rate=rate,
+                       max_shift=config.max_shift_s)
 
 
 def _check(config: DiagnoseConfig, baseline: str) -> None:
@@ -245,7 +247,7 @@ def _check(config: DiagnoseConfig, baseline: str) -> None:
         if not getattr(config, name) > 0:
             raise ConfigError(f"must be positive, got {getattr(config, name)!r}",
                               field=f"diagnose.{name}")
-    for name in ("pre_s", "noise_guard_s", "min_shrink_pct"):
+    for name in ("pre_s", "noise_guard_s", "min_shrink_pct", "max_shift_s"):
         if getattr(config, name) < 0:
             raise ConfigError(f"must be >= 0, got {getattr(config, name)!r}",
                               field=f"diagnose.{name}")

@@ -10,7 +10,6 @@ Each file is written atomically (temporary file in the same folder, then renamed
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 

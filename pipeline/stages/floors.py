@@ -62,13 +62,13 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping, Sequence
+from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
 from .. import config as cfgmod
 from ..config import FloorsConfig
-from ..errors import ArchiveError, ConfigError, ModelError
+from ..errors import ArchiveError, ConfigError
 from ..io import archive as arc
 from ..model import newmark
 from ..progress import progress
@@ -412,7 +412,8 @@ def _map_tasks(tasks: list[tuple[dict[str, np.ndarray], dict[str, Any]]], *, cli
                label: str) -> list[dict[str, np.ndarray]]:
     """Run ``run_chunk(params, **kw)`` for every task, in order, in-process or on dask."""
     if client is None:
-        return [run_chunk(p, **kw) for p, kw in progress(tasks, label=label, length=len(tasks))]
+        items = progress(tasks, label=label, length=len(tasks)) if len(tasks) > 1 else tasks
+        return [run_chunk(p, **kw) for p, kw in items]
     futures = [client.submit(run_chunk, p, pure=False, **kw) for p, kw in tasks]
     return client.gather(futures)
 
@@ -433,6 +434,8 @@ def peaks(cases: Mapping[str, np.ndarray], /, *, rigid: bool, height_m: float, g
 
     Each case starts with :func:`initial_windows`; the cases whose first contact has not
     ended inside the window are rerun with the window doubled (up to ``max_window_s``).
+    ``peak_reached`` is true where the first contact ended inside the window and the peak
+    lies in it (not in a later landing after a rebound).
 
     Returns
     -------
@@ -459,13 +462,18 @@ def peaks(cases: Mapping[str, np.ndarray], /, *, rigid: bool, height_m: float, g
                               {"rigid": rigid, "coupling": coupling, "dt": dt,
                                "duration": float(dur), "g": g}))
                 index.append(idx)
+        ended = np.zeros(n, bool)
         for idx, res in zip(index, _map_tasks(tasks, client=client, label=label)):
             out["peak"][idx] = res["peak"]
             out["t_peak"][idx] = res["t_peak"]
             out["contact_duration"][idx] = res["contact_duration"]
-            out["peak_reached"][idx] = res["contact_ended"]
+            ended[idx] = res["contact_ended"]
+            # The peak must also lie in the first contact (not in a later landing after a
+            # rebound, which a longer window cannot fix).
+            out["peak_reached"][idx] = res["contact_ended"] & (
+                res["t_peak"] <= res["contact_duration"] + dt)
             out["window_s"][idx] = window[idx]
-        again = todo[~out["peak_reached"][todo] & (window[todo] < max_window_s)]
+        again = todo[~ended[todo] & (window[todo] < max_window_s)]
         window[again] = np.minimum(2.0 * window[again], max_window_s)
         todo = again
     return out
@@ -693,10 +701,16 @@ def sensitivity(entry: Mapping[str, Any], /) -> dict[str, Any]:
                           ("above", mid > SENSITIVE_BAND_HZ[1])):
             out[f"slope_{tag}_pp_per_hz"] = (float(np.nanmean(slope[..., mask]))
                                              if mask.any() else None)
-    # Fraction of (swept value, f_h) lines on which IPE does not decrease with m_h.
+    # Fraction of (swept value, f_h) lines on which IPE does not decrease with m_h, and of
+    # (m_h, f_h) points at which it does not decrease / increase along the swept values.
+    # A tolerance of 1e-6 percentage points absorbs round-off.
     if ipe.shape[1] > 1:
         d = np.diff(ipe, axis=1)
-        out["frac_nondecreasing_in_mass"] = float(np.mean(np.all(d >= -1e-9, axis=1)))
+        out["frac_nondecreasing_in_mass"] = float(np.mean(np.all(d >= -1e-6, axis=1)))
+    if ipe.shape[0] > 1:
+        d = np.diff(ipe, axis=0)
+        out["frac_nondecreasing_in_swept"] = float(np.mean(np.all(d >= -1e-6, axis=0)))
+        out["frac_nonincreasing_in_swept"] = float(np.mean(np.all(d <= 1e-6, axis=0)))
     return out
 
 
@@ -1219,6 +1233,7 @@ def report_text(results: Mapping[str, Any], /) -> str:
                  f"{_num(s.get('spread_above_pp'), '.2f')} | "
                  f"{_num(None if frac is None else 100 * frac, '.0f')} % |")
     L.append("")
+    L.extend(_qualitative_section(sw))
     if ev:
         L.append("## Evidence 1: coupling scheme and time step\n")
         L.append("The same six sweeps rerun with the other coupling scheme (the paper's "
@@ -1264,6 +1279,58 @@ def _argmax_sweep(sw: Mapping[str, Any]) -> dict[str, Any]:
     if best is None:
         return {}
     return {"panel": best["panel"], **best["ipe_max_at"]}
+
+
+def _pct(x: Any) -> str:
+    return "n/a" if x is None else f"{100 * x:.0f} %"
+
+
+def _qualitative_section(sw: Mapping[str, Any]) -> list[str]:
+    """The paper's qualitative statements, each next to the measure that tests it."""
+    def get(name: str, key: str) -> Any:
+        return sw.get(name, {}).get(key)
+
+    def ratio(name: str, a: str, b: str) -> str:
+        x, y = get(name, a), get(name, b)
+        if x is None or y is None:
+            return "n/a"
+        return f"{x:.3g} vs {y:.3g}"
+
+    rows = [
+        ("IPE increases when m_h increases (a, b)",
+         "share of (zeta_h, f_h) lines with IPE non-decreasing in m_h",
+         f"(a) {_pct(get('building_zeta', 'frac_nondecreasing_in_mass'))}, "
+         f"(b) {_pct(get('raised_zeta', 'frac_nondecreasing_in_mass'))}"),
+        ("IPE more sensitive to f_h for 5 < f_h < 20 Hz (a, b)",
+         "mean abs(dIPE/df_h), 5-20 Hz vs > 20 Hz (pp/Hz)",
+         f"(a) {ratio('building_zeta', 'slope_band_pp_per_hz', 'slope_above_pp_per_hz')}; "
+         f"(b) {ratio('raised_zeta', 'slope_band_pp_per_hz', 'slope_above_pp_per_hz')}"),
+        ("IPE in general increases as zeta_h increases (a, b)",
+         "share of (m_h, f_h) points with IPE non-decreasing in zeta_h",
+         f"(a) {_pct(get('building_zeta', 'frac_nondecreasing_in_swept'))}, "
+         f"(b) {_pct(get('raised_zeta', 'frac_nondecreasing_in_swept'))}"),
+        ("IPE not very sensitive to zeta_h (a, b)",
+         "mean range of IPE over zeta_h at fixed (m_h, f_h), 5-20 Hz vs > 20 Hz (pp)",
+         f"(a) {ratio('building_zeta', 'spread_band_pp', 'spread_above_pp')}; "
+         f"(b) {ratio('raised_zeta', 'spread_band_pp', 'spread_above_pp')}"),
+        ("lower floor-to-human mass ratio, larger IPE (c, d)",
+         "share of (m_h, f_h) points with IPE non-increasing in m_s",
+         f"(c) {_pct(get('building_mass', 'frac_nonincreasing_in_swept'))}, "
+         f"(d) {_pct(get('raised_mass', 'frac_nonincreasing_in_swept'))}"),
+        ("IPE generally increases as f_s decreases (e, f)",
+         "share of (m_h, f_h) points with IPE non-increasing in f_s",
+         f"(e) {_pct(get('building_freq', 'frac_nonincreasing_in_swept'))}, "
+         f"(f) {_pct(get('raised_freq', 'frac_nonincreasing_in_swept'))}"),
+        ("IPE more sensitive to f_s when 5 < f_h < 20 Hz (e, f)",
+         "mean range of IPE over f_s at fixed (m_h, f_h), 5-20 Hz vs > 20 Hz (pp)",
+         f"(e) {ratio('building_freq', 'spread_band_pp', 'spread_above_pp')}; "
+         f"(f) {ratio('raised_freq', 'spread_band_pp', 'spread_above_pp')}"),
+    ]
+    L = ["The paper's qualitative statements (§5), each with the measure computed here:\n",
+         "| paper | measure | this project |", "|---|---|---|"]
+    L += [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    L.append("")
+    return L
 
 
 def _free_mass_section(results: Mapping[str, Any]) -> list[str]:
@@ -1345,6 +1412,13 @@ def _differences(results: Mapping[str, Any]) -> list[str]:
             L.append(f"- **Coupling scheme / time step** ({coupling}, dt = {dts} s): the "
                      f"largest change of any sweep's max IPE from the main run is "
                      f"{max(diffs):.2f} percentage points (Evidence 1).")
+    zs = [(n, sw[n].get("frac_nondecreasing_in_swept")) for n in ("building_zeta", "raised_zeta")
+          if n in sw and sw[n].get("frac_nondecreasing_in_swept") is not None]
+    if zs:
+        L.append("- **Human damping**: IPE is non-decreasing in zeta_h at " + ", ".join(
+            f"({PANELS[n]}) {_pct(v)}" for n, v in zs) + " of the (m_h, f_h) points (paper: "
+            "'in general increases as zeta_h increases'); see Fig. 9(a, b) for where the "
+            "order of the zeta_h curves changes with f_h.")
     net = max((v["ipe_net_max_pct"] or -1e9) for v in sw.values())
     L.append(f"- **Definition of the force**: with the paper's m_c a_c (weight removed) the "
              f"largest IPE is {_num(net)} % against {_num(summ['ipe_max_pct'])} % (table "
@@ -1355,6 +1429,30 @@ def _differences(results: Mapping[str, Any]) -> list[str]:
     L.append("- **Momentum exchange sets the scale**: Evidence 2 gives the IPE of a free "
              "floor mass from the mass ratio alone; compare its column with the project's "
              "and the paper's.")
+    # Summary: how far the tested causes move the maxima, against the gaps to the paper.
+    changes = [abs((sw[n]["ipe_net_max_pct"] or 0.0) - (sw[n]["ipe_max_pct"] or 0.0))
+               for n in sw]
+    for v in ev.values():
+        changes += [abs(v["ipe_max_pct"][n] - sw[n]["ipe_max_pct"]) for n in sw
+                    if v["ipe_max_pct"].get(n) is not None and sw[n]["ipe_max_pct"] is not None]
+    if gaps and changes:
+        smallest_gap = min(p - o for _, p, o in gaps)
+        verdict = ("smaller than every gap to the paper, so none of them explains the gaps"
+                   if max(changes) < smallest_gap else
+                   "as large as some gaps to the paper, so they may explain part of them")
+        est = {}
+        for n, e in results["sweeps"].items():
+            sweep: Sweep = e["sweep"]
+            ms = (float(np.min(sweep.values)) if sweep.varied == "floor_mass"
+                  else sweep.floor_params[0])
+            est[n] = free_mass_estimate_pct(float(np.max(e["human_mass_kg"])), ms)
+        ours_r = [sw[n]["ipe_max_pct"] / est[n] for n in est if sw[n]["ipe_max_pct"]]
+        paper_r = [p / est[n] for n, p, _ in gaps if n in est]
+        L.append(f"- **Summary**: coupling scheme, time step and force definition move a "
+                 f"sweep's max IPE by at most {max(changes):.2f} percentage points, "
+                 f"{verdict} (smallest gap {smallest_gap:.1f} pp). The project's maxima are "
+                 f"{min(ours_r):.2f}-{max(ours_r):.2f} times the closed-form free-mass IPE of "
+                 f"Evidence 2, the paper's {min(paper_r):.2f}-{max(paper_r):.2f} times it.")
     rel = summ.get("released_floor") or {}
     if rel:
         pairs = [(n, rel[n]["ipe_max_equilibrium_pct"], rel[n]["ipe_max_released_pct"])

@@ -67,7 +67,7 @@ def inputs(f: h5py.File) -> list[str]:
     return paths + [f"trials/{tid}/raw/plate" for tid in accepted_ids(f)]
 
 
-def onset_from_screen(d: dict[str, Any], time: np.ndarray, /) -> sig.Onset:
+def onset_from_screen(d: dict[str, Any], /) -> sig.Onset:
     """Rebuild the screen's :class:`~pipeline.stages._signal.Onset` from its stored attrs."""
     try:
         i = int(d["onset_index"])
@@ -177,7 +177,7 @@ def run(archive: str | Path, /, *, config: PeaksConfig, force: bool = False,
         for tid in progress(ids, label="peaks"):
             g = f["trials"][tid]
             trial = arc.read_trial(f, tid)
-            onset = onset_from_screen(arc.read_dict(g["screen"]), trial.plate.time)
+            onset = onset_from_screen(arc.read_dict(g["screen"]))
             try:
                 res = measure(trial.plate.time, trial.plate["Fz"], onset=onset, config=config,
                               plate_hz=plate_hz, plate_zeta=plate_zeta, k_sigma=k_sigma)
@@ -319,7 +319,8 @@ def text(s: dict[str, Any]) -> str:
     if "truth" in s:
         lines.append("against truth (estimate - true, N):")
         for test, d in s["truth"]["per_test"].items():
-            parts = [f"{e} bias {v['bias']:+.2f} sd {v['sd'] if v['sd'] is None else round(v['sd'], 2)}"
+            parts = [f"{e} bias {v['bias']:+.2f} sd "
+                     f"{'-' if v['sd'] is None else format(v['sd'], '.2f')} rmse {v['rmse']:.2f}"
                      for e, v in d.items()]
             lines.append(f"  {test}: " + "; ".join(parts))
     return "\n".join(lines)

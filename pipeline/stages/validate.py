@@ -18,7 +18,10 @@ monolithic = coupled Newmark), at the identification time step:
   plate force, and the child's peak force with the plate's dynamics against the same child
   on rigid ground (the non-interactive model), as ``(F_nonint - F_int) / F_nonint x 100``;
 * displacements of both DOFs (Fig. 8), stored as decimated time histories;
-* the two coupling schemes' differences on all of these.
+* the two coupling schemes' differences on all of these (the primary scheme -- the one
+  used in identification -- through the single-path engine with histories, the other
+  through the batched kernel, which the engine's tests hold equal to the single path to
+  round-off).
 
 It also runs the engine with the **paper's identified parameters** (m 60 % of the dummy
 mass, 70 Hz, zeta 25 %; bilinear x_bl = 0.5 x_max, v_bl = 0.5 v_max, alpha_k 1.1, alpha_c
@@ -131,6 +134,29 @@ def simulate_case(si: Mapping[str, float], surface: Mapping[str, float], /, *, m
     }
 
 
+def kernel_case(si: Mapping[str, float], surface: Mapping[str, float], /, *, model: str,
+                impact_velocity: float, dt: float, coupling: str, duration: float,
+                sample_times: np.ndarray) -> dict[str, Any]:
+    """Peaks and samples of one model from the batched kernel (no histories): the
+    secondary coupling scheme, where only the numbers are compared."""
+    from ..model import kernel
+
+    p = {k: np.array([v]) for k, v in si.items()}
+    p["impact_velocity"] = np.array([impact_velocity])
+    res = kernel.simulate_batch({**p, **{k: np.array([v]) for k, v in surface.items()}},
+                                body=model, surface="plate", coupling=coupling, dt=dt,
+                                duration=duration, sample_times=sample_times,
+                                return_samples=True)
+    rig = kernel.simulate_batch(p, body=model, surface="rigid", coupling=coupling, dt=dt,
+                                duration=duration)
+    return {"peak_plate": float(res.peak_plate_force[0]),
+            "peak_child": float(res.peak_child_force[0]),
+            "peak_child_rigid": float(rig.peak_child_force[0]),
+            "t_peak_plate": float(res.t_peak_plate[0]),
+            "contact_duration": float(res.contact_duration[0]),
+            "at_samples": np.asarray(res.samples[0])}
+
+
 def _paper_si(dummy: float, surface: Mapping[str, float], *, v_id: float, dt: float,
               coupling: str) -> dict[str, dict[str, float]]:
     """The paper's identified parameters in SI, x_max/v_max by identify's definition."""
@@ -204,10 +230,15 @@ def validate_archive(f: Any, /, *, config: ValidateConfig) -> dict[str, Any]:
             kind = name.replace("paper_", "")
             per: dict[str, Any] = {}
             for coupling in COUPLINGS:
-                r = simulate_case(params, surface, model=kind, impact_velocity=v, dt=dt,
-                                  coupling=coupling, duration=config.duration_s,
-                                  sample_times=mt.sample_times,
-                                  history_step=config.history_step_s)
+                if coupling == primary:
+                    r = simulate_case(params, surface, model=kind, impact_velocity=v, dt=dt,
+                                      coupling=coupling, duration=config.duration_s,
+                                      sample_times=mt.sample_times,
+                                      history_step=config.history_step_s)
+                else:
+                    r = kernel_case(params, surface, model=kind, impact_velocity=v, dt=dt,
+                                    coupling=coupling, duration=config.duration_s,
+                                    sample_times=mt.sample_times)
                 s = r.pop("at_samples")
                 r["peak_err_pct"] = _pct(r["peak_plate"], entry["measured_peak_poly"])
                 r["peak_err_table1_pct"] = _pct(r["peak_plate"], entry["table1_mean"])
@@ -218,10 +249,9 @@ def validate_archive(f: Any, /, *, config: ValidateConfig) -> dict[str, Any]:
                     r["peak_child_rigid"]
                 r["child_to_plate_pct"] = 100.0 * (r["peak_child"] - r["peak_plate"]) / \
                     r["peak_plate"]
-                r["x_child_max"] = float(np.max(r["history"]["x_child"]))
-                r["x_surface_max"] = float(np.max(r["history"]["x_surface"]))
-                if coupling != primary:
-                    r.pop("history")
+                if "history" in r:
+                    r["x_child_max"] = float(np.max(r["history"]["x_child"]))
+                    r["x_surface_max"] = float(np.max(r["history"]["x_surface"]))
                 per[coupling] = r
             a, b = per[primary], per[[c for c in COUPLINGS if c != primary][0]]
             per["coupling_diff"] = {

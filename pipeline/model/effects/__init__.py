@@ -62,6 +62,8 @@ class ModelContext:
         Datasheet top-plate mass (kg), natural frequency (Hz) and damping ratio.
     g : float
         Gravitational acceleration, m/s^2.
+    dt : float
+        Kernel time step, s.
     x_max, v_max : float
         Peak relative displacement (m) and velocity (m/s) of the current model on the
         identification trial: the scale of the bilinear break points (paper §4 quotes
@@ -75,6 +77,9 @@ class ModelContext:
     g: float = 9.81
     x_max: float = float("nan")
     v_max: float = float("nan")
+    dt: float = 1e-5
+    """The kernel's time step in s (effects whose parameters must respect it, e.g. a
+    filter cutoff below the step's Nyquist frequency)."""
 
     def with_scales(self, *, x_max: float, v_max: float) -> "ModelContext":
         return replace(self, x_max=float(x_max), v_max=float(v_max))

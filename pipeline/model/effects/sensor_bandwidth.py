@@ -28,9 +28,12 @@ class SensorBandwidth(Effect):
     def apply(self, params, values, ctx: ModelContext, /):
         out = dict(params)
         period = np.asarray(values["sensor_period_ms"], float) * 1e-3
+        # Cutoffs at or above 0.4 x the step's Nyquist frequency are an ideal sensor
+        # (the kernel's discrete filter needs cutoff < Nyquist; its lag there is < dt).
+        fmax = 0.2 / ctx.dt
         with np.errstate(divide="ignore"):
-            out["sensor_cutoff_hz"] = np.where(period > 0, 1.0 / np.maximum(period, 1e-300),
-                                               np.inf)
+            fc = 1.0 / np.maximum(period, 1e-300)
+        out["sensor_cutoff_hz"] = np.where((period > 0) & (fc < fmax), fc, np.inf)
         return out
 
     def derived(self, values, ctx: ModelContext, /):
