@@ -35,6 +35,11 @@ bench: $(STAMP)
 sample-data: $(STAMP)
 	$(BIN)/pipeline synth --out sample_data/session --seed 2017 --force
 
+# Injection-recovery proof of `pipeline diagnose` (every effect x weak/clear x 3 seeds, the
+# null case, pairs): prints the confusion matrix and the accuracies.
+check-diagnosis: $(STAMP)
+	PIPELINE_PROGRESS=0 $(BIN)/pipeline diagnose-check --seeds 3 --strengths weak,clear
+
 clean:
 	rm -rf $(OUT)
 

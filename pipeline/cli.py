@@ -472,3 +472,59 @@ def simulate_cmd(
                                  surface_zeta=surface_zeta, body=body, x_bl=x_bl, v_bl=v_bl,
                                  alpha_k=alpha_k, alpha_c=alpha_c, damper=damper)
     emit(stage.run(opts, config=cfg, out=out), as_json=as_json)
+
+
+# --------------------------------------------------------------------------- diagnose
+@app.command("diagnose")
+@guarded
+def diagnose_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+                 baseline: Optional[str] = typer.Option(
+                     None, "--baseline", help="rigid | linear | bilinear (default: config)."),
+                 report: Optional[Path] = typer.Option(
+                     None, "--report", help="Folder for the figures (PNG)."),
+                 config: Optional[Path] = typer.Option(None, "--config", help="TOML config file."),
+                 force: bool = typer.Option(False, "--force", help="Re-run even if current."),
+                 as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+                 ) -> None:
+    """Where the model-measurement gap lies, which named effect causes it, how far it shrinks."""
+    from . import config as cfgmod
+    from .stages import diagnose
+
+    emit(diagnose.run(archive, config=cfgmod.load(config).diagnose, baseline=baseline,
+                      force=force, report=report), as_json=as_json,
+         text=diagnose.format_verdict)
+
+
+@app.command("diagnose-check")
+@guarded
+def diagnose_check_cmd(
+        strengths: str = typer.Option("weak,clear", "--strengths",
+                                      help="Comma-separated generator strengths (numbers or "
+                                      "weak/clear)."),
+        seeds: int = typer.Option(3, "--seeds", help="Sessions per effect and strength."),
+        effects: Optional[str] = typer.Option(None, "--effects",
+                                              help="Comma-separated effects (default: all)."),
+        pairs: bool = typer.Option(True, "--pairs/--no-pairs", help="Also pairs of effects."),
+        null: bool = typer.Option(True, "--null/--no-null", help="Also the null case."),
+        repetitions: str = typer.Option("8,4", "--repetitions",
+                                        help="Repetitions per session: 'N_T02_T04,N_OTHER'."),
+        jobs: int = typer.Option(1, "--jobs", help="Worker processes."),
+        config: Optional[Path] = typer.Option(None, "--config", help="TOML config file."),
+        as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")) -> None:
+    """Injection-recovery proof: does the diagnosis name the effect that was switched on?"""
+    from . import config as cfgmod
+    from .stages import diagnose_check as dc
+
+    strs = [s.strip() for s in strengths.split(",") if s.strip()]
+    effs = [e.strip() for e in effects.split(",") if e.strip()] if effects else None
+
+    def tell(r: dict) -> None:
+        typer.echo(f"  {r['injected']:<38} {r['strength']:<6} seed {r['seed']:<6} -> "
+                   f"{', '.join(r['named']) or 'none':<40} "
+                   f"{'ok' if r['correct'] else 'WRONG'} ({r['seconds']:.0f} s)", err=True)
+
+    result = dc.check(strengths=strs, seeds=seeds, effects=effs,
+                      pairs=dc.DEFAULT_PAIRS if pairs else (), null=null,
+                      config=cfgmod.load(config), repetitions=_parse_repetitions(repetitions),
+                      jobs=jobs, progress=tell)
+    emit(result, as_json=as_json, text=dc.format_check)
