@@ -17,6 +17,8 @@ help:
 	@echo "make run    - set up and run the whole pipeline on $(SESSION) into $(OUT)/"
 	@echo "make test   - set up and run the tests"
 	@echo "make bench  - run the benchmarks, print JSON"
+	@echo "make run SESSION=path OUT=path [CONFIG=file] - any session; make stage-<name> - one stage"
+	@echo "make verify - re-derive $(OUT)/archive.h5 from the raw inputs and compare"
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -77,8 +79,8 @@ run: $(STAMPS)/export $(STAMPS)/report
 stage-%: $(STAMPS)/%
 	@:
 
-$(STAMPS)/ingest: $(STAMP) $(STAMPS)/session-key $(STAMPS)/config-key $(BASE_SRC) $(INGEST_SRC) $(call stage_src,ingest) \
-		$(SESSION_FILES)
+$(STAMPS)/ingest: $(STAMP) $(STAMPS)/session-key $(STAMPS)/config-key $(BASE_SRC) \
+		$(INGEST_SRC) $(call stage_src,ingest) $(SESSION_FILES)
 	$(call stage_cmd,ingest)
 $(STAMPS)/screen: $(STAMPS)/ingest $(call stage_src,screen)
 	$(call stage_cmd,screen)

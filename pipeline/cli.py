@@ -166,6 +166,8 @@ def run_cmd(session: Path = typer.Argument(..., help="Session folder."),
                                      "floors.h5, session.mcap, report/)."),
             from_stage: Optional[str] = typer.Option(None, "--from",
                                                      help="Run from this stage on."),
+            to_stage: Optional[str] = typer.Option(None, "--to",
+                                                   help="Stop after this stage."),
             only: Optional[str] = typer.Option(None, "--only", help="Run only this stage."),
             config: Optional[Path] = typer.Option(None, "--config", help="TOML config file."),
             force: bool = typer.Option(False, "--force", help="Rerun even if current."),
@@ -176,7 +178,7 @@ def run_cmd(session: Path = typer.Argument(..., help="Session folder."),
     from .stages import run as runmod
 
     result = runmod.run(session, out=out, config=cfgmod.load(config), from_stage=from_stage,
-                        only=only, force=force)
+                        to_stage=to_stage, only=only, force=force)
     emit(result, as_json=as_json, text=runmod.text)
     if not result["ok"]:
         raise typer.Exit(1)

@@ -222,12 +222,17 @@ class DiagnoseConfig:
     """Significance (in noise standard deviations) of a held-out shrink and of a gap."""
     min_shrink_pct: float = 5.0
     """Smallest held-out shrink worth naming an effect for, in percent."""
-    popsize: int = 12
+    popsize: int = 20
     """Differential evolution population per coordinate."""
-    maxiter: int = 60
+    maxiter: int = 120
     """Differential evolution generations per fit."""
+    jobs: int = 2
+    """Worker processes fitting a round's candidates in parallel (1: in this process; the
+    result is the same, every fit is seeded)."""
     refine_maxiter: int = 400
     """Nelder-Mead iterations of the local refinement per fit."""
+    candidates: list[str] = field(default_factory=list)
+    """Effects tried as candidates (empty: every registered effect)."""
     effect_modules: list[str] = field(default_factory=list)
     """Extra importable modules registering user effects (pipeline.model.effects)."""
 

@@ -104,13 +104,16 @@ def make_archive(path: Path, *, stages: tuple[str, ...] = ("screen", "peaks", "r
                     np.pi * np.clip(th / 0.008, 0, 1)),
                     "child_force": scale * 150 * np.sin(np.pi * np.clip(th / 0.008, 0, 1))})
             arc.write_stage_record(f, "identify", config={}, input_hash="h-identify")
-        if "diagnose" in stages:
-            g = f.require_group("diagnose")
-            arc.write_dict(g, {"baseline": "linear",
-                               "verdict": {"effects": ["plate_parameters"],
-                                           "remaining_gap": 1.2}})
-            th = np.arange(0, 0.0101, 0.001)
-            arc.write_dict(g.require_group("augmented").require_group("history").require_group(
-                "T02"), {"t": th, "plate_force": 145 * np.sin(np.pi * np.clip(th / 0.008, 0, 1))})
-            arc.write_stage_record(f, "diagnose", config={}, input_hash="h-diagnose")
+        if "diagnose" in stages:  # the diagnose stage's layout: /diagnose/<baseline>
+            g = f.require_group("diagnose").require_group("linear")
+            g.attrs["summary__json"] = arc.dumps({
+                "baseline": "linear", "verdict": {"effects": ["plate_parameters"],
+                                                  "remaining_gap": 1.2}})
+            th = np.arange(-0.002, 0.0101, 0.001)
+            c = g.require_group("curves").require_group("0.5")
+            c.attrs["trial_id"] = "T02_02"
+            pulse = np.sin(np.pi * np.clip(th / 0.008, 0, 1))
+            arc.write_dict(c, {"t": th, "measured": 150 * pulse + 0.5,
+                               "baseline": 130 * pulse, "augmented": 145 * pulse})
+            arc.write_stage_record(f, "diagnose_linear", config={}, input_hash="h-diagnose")
     return path

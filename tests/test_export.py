@@ -52,6 +52,16 @@ def test_every_channel_count_and_value_round_trips(tiny, tmp_path):
             frames = [m for _, m in got["/markers"] if m["trial_id"] == tid]
             assert len(frames) == tr.markers.n
             n_frames += tr.markers.n
+            scenes = [(t, m) for t, m in got["/markers/scene"]
+                      if m["entities"][0]["metadata"][0]["value"] == tid]
+            assert [t for t, _ in scenes] == [t for t, m in got["/markers"]
+                                              if m["trial_id"] == tid]
+            for (t, sc), fr in zip(scenes, frames):
+                ent = sc["entities"][0]
+                assert ent["timestamp"]["sec"] * 10**9 + ent["timestamp"]["nsec"] == t
+                shown = {tuple(s["pose"]["position"][c] for c in "xyz") for s in ent["spheres"]}
+                assert shown == {tuple(p[c] for c in "xyz") for p in fr["markers"].values()
+                                 if p is not None}
             for name, arr in tr.markers.data.items():
                 vals = np.array([[np.nan] * 3 if fr["markers"][name] is None else
                                  [fr["markers"][name][c] for c in "xyz"] for fr in frames])
@@ -63,24 +73,20 @@ def test_every_channel_count_and_value_round_trips(tiny, tmp_path):
             for p in "ABCD":
                 assert ev.get(p) == peaks.get(f"t_{p}")
         assert len(got["/plate"]) == n_plate and len(got["/markers"]) == n_frames
+        assert len(got["/markers/scene"]) == n_frames
         # models of the representative trial T02_02 (from the stored histories)
         rep = "T02_02"
         impact = arc.read_dict(f["trials"][rep]["screen"])["impact_time_s"]
-        for model, group in (("linear", "identify/linear"), ("bilinear", "identify/bilinear"),
-                             ("augmented", "diagnose/augmented")):
+        for model, group in (("linear", "identify/linear"), ("bilinear", "identify/bilinear")):
             h = arc.read_dict(f[group]["history"]["T02"])
             msgs = got[f"/model/{model}"]
             assert len(msgs) == h["t"].size
             assert all(m["trial_id"] == rep for _, m in msgs)
             np.testing.assert_array_equal([m["plate_force"] for _, m in msgs], h["plate_force"])
-            if "child_force" in h:
-                np.testing.assert_array_equal([m["child_force"] for _, m in msgs],
-                                              h["child_force"])
-            else:
-                assert all(m["child_force"] is None for _, m in msgs)
+            np.testing.assert_array_equal([m["child_force"] for _, m in msgs], h["child_force"])
             assert_allclose([t for t, _ in msgs],
                             (bases[rep][0] + impact + h["t"]) * 1e9, rtol=0, atol=1)
-            # residual = measured - simulated at the measured samples inside the history
+            # residual = tared measured - simulated at the measured samples in the history
             tr = arc.read_trial(f, rep)
             t_rel = tr.plate.time - impact
             keep = (t_rel >= h["t"][0]) & (t_rel <= h["t"][-1])
@@ -93,7 +99,17 @@ def test_every_channel_count_and_value_round_trips(tiny, tmp_path):
             sim = np.interp(t_rel[keep], h["t"], h["plate_force"])
             assert_allclose([m["residual"] for _, m in res_msgs], meas - sim, rtol=0,
                             atol=1e-12)
-    assert res["models"] == ["augmented", "bilinear", "linear"]
+        # the diagnosis's augmented model, on the trial its curve names
+        c = arc.read_dict(f["diagnose/linear/curves/0.5"])
+        msgs = got["/model/augmented_linear"]
+        np.testing.assert_array_equal([m["plate_force"] for _, m in msgs], c["augmented"])
+        assert all(m["child_force"] is None and m["trial_id"] == "T02_02" for _, m in msgs)
+        res_msgs = got["/residual/augmented_linear"]
+        np.testing.assert_array_equal([m["residual"] for _, m in res_msgs],
+                                      c["measured"] - c["augmented"])
+        assert_allclose([t for t, _ in res_msgs], (bases[rep][0] + impact + c["t"]) * 1e9,
+                        rtol=0, atol=1)
+    assert res["models"] == ["augmented_linear", "bilinear", "linear"]
 
 
 def test_trials_have_distinct_non_overlapping_time_bases(tiny, tmp_path):
@@ -125,10 +141,11 @@ def test_messages_validate_against_their_schemas(tiny, tmp_path):
             if schema.name not in validators:
                 validators[schema.name] = jsonschema.Draft202012Validator(json.loads(schema.data))
             validators[schema.name].validate(msg)
-            assert msg["timestamp"]["sec"] * 10**9 + msg["timestamp"]["nsec"] == message.log_time
+            ts = msg["entities"][0]["timestamp"] if "entities" in msg else msg["timestamp"]
+            assert ts["sec"] * 10**9 + ts["nsec"] == message.log_time
             seen.add(channel.topic)
     assert {"/trial", "/plate", "/markers", "/events", "/model/linear",
-            "/residual/linear", "/model/augmented"} <= seen
+            "/residual/linear", "/model/augmented_linear"} <= seen
 
 
 def test_rerun_is_skipped_when_unchanged_and_redone_when_the_archive_changes(tiny, tmp_path):
@@ -140,17 +157,17 @@ def test_rerun_is_skipped_when_unchanged_and_redone_when_the_archive_changes(tin
     assert again["skipped"] is True and out.stat().st_mtime_ns == mtime
     assert again["messages"] == first["messages"]
     assert export.run(tiny, out=out, config=ExportConfig(markers=False))["skipped"] is False
-    assert "/markers" not in mcaplog.read(out)
+    assert not {"/markers", "/markers/scene"} & set(mcaplog.read(out))
     with arc.update(tiny) as f:
         del f["diagnose"]
     redo = export.run(tiny, out=out, config=ExportConfig(markers=False))
-    assert redo["skipped"] is False and "augmented" not in redo["models"]
+    assert redo["skipped"] is False and redo["models"] == ["bilinear", "linear"]
 
 
 def test_archive_without_stage_groups_exports_raw_streams_only(tmp_path):
     p = make_archive(tmp_path / "raw.h5", stages=())
     res = export.run(p, out=tmp_path / "r.mcap")
-    assert set(res["messages"]) == {"/trial", "/plate", "/markers", "/events"}
+    assert set(res["messages"]) == {"/trial", "/plate", "/markers", "/markers/scene", "/events"}
     assert res["messages"]["/events"] == 0 and res["models"] == []
 
 

@@ -20,6 +20,7 @@ beats the true parameters and stays within the noise level.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import shutil
 
 import numpy as np
@@ -208,3 +209,20 @@ def test_cli_json_is_one_document(linear_archive, tmp_path):
     assert_allclose(doc["parameters"]["freq_hz"], s["parameters"]["freq_hz"], rtol=1e-12)
     bad = CliRunner().invoke(app, ["identify", str(tmp_path / "x.h5"), "--model", "linear"])
     assert bad.exit_code == 1 and "archive not found" in bad.output
+
+
+def test_archive_group_matches_schema(linear_archive):
+    import jsonschema
+
+    from pipeline.io.layout import describe
+
+    path, _, _ = linear_archive
+    schema = json.loads((Path(__file__).resolve().parents[1] / "schemas" /
+                         "identify_validate.schema.json").read_text())
+    with arc.open_read(path) as f:
+        doc = describe(f)
+    jsonschema.validate(doc, schema)
+    # The schema can fail: a group without its cost is rejected.
+    del doc["members"]["identify"]["members"]["linear"]["attrs"]["cost"]
+    with pytest.raises(jsonschema.ValidationError, match="'cost' is a required property"):
+        jsonschema.validate(doc, schema)

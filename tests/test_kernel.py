@@ -194,3 +194,31 @@ def test_scalars_broadcast():
 def test_bad_batches(params, kw, exc, match):
     with pytest.raises(exc, match=match):
         kernel.simulate_batch(params, **kw)
+
+
+@pytest.mark.parametrize("damper", ["clip", "paper"])
+@pytest.mark.parametrize("coupling", ["monolithic", "staggered"])
+def test_fast_path_equals_general_kernel(coupling, damper):
+    p = _params(SETS, "bilinear", "plate")
+    kw = dict(body="bilinear", coupling=coupling, damper=damper,
+              sample_times=SAMPLE_T, measured=np.zeros(SAMPLE_T.size), duration=0.015)
+    a = kernel.simulate_batch(p, fast=True, **kw)
+    b = kernel.simulate_batch(p, fast=False, **kw)
+    for f in FIELDS + ("rss",):
+        np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-12, err_msg=f)
+
+
+def test_general_kernel_early_exit_equals_full_length():
+    p = dict(_reference_batch(n=150), hc_delta_ref=0.003)
+    kw = dict(contact="hunt_crossley", sample_times=np.linspace(0.002, 0.01, 5),
+              measured=np.ones(5))
+    full = kernel.simulate_batch(p, early_exit=False, **kw)
+    fast = kernel.simulate_batch(p, early_exit=True, **kw)
+    for f in FIELDS + ("rss",):
+        np.testing.assert_array_equal(getattr(fast, f), getattr(full, f), err_msg=f)
+
+
+def test_fast_path_refuses_effects():
+    p = dict(_reference_batch(n=3), hc_delta_ref=0.003)
+    with pytest.raises(ModelError, match="the fast path has no Hunt-Crossley"):
+        kernel.simulate_batch(p, contact="hunt_crossley", fast=True)

@@ -67,6 +67,10 @@ def test_every_schema_file_is_an_object_schema_with_a_foxglove_timestamp():
         schema = json.loads(p.read_text())
         jsonschema.Draft202012Validator.check_schema(schema)
         assert schema["type"] == "object", p.name
+        if p.name.startswith("foxglove."):  # well-known: timestamps inside the entities
+            ts = schema["$defs"]["entity"]["properties"]["timestamp"]
+            assert ts == {"$ref": "#/$defs/time"}
+            continue
         ts = schema["properties"]["timestamp"]
         assert set(ts["properties"]) == {"sec", "nsec"} and "timestamp" in schema["required"]
 

@@ -154,7 +154,7 @@ def test_monolithic_is_second_order(ref_plate, convergence_runs):
             for r, dt in zip(convergence_runs["monolithic"], DTS)]
     slope = _slope(DTS, errs)
     assert 1.9 < slope < 2.1, (slope, errs)
-    np.testing.assert_allclose(errs[2], 4.4e-4, rtol=0.2)      # measured at dt = 1e-5
+    np.testing.assert_allclose(errs[2], 3.7e-4, rtol=0.2)      # measured at dt = 1e-5
 
 
 def test_staggered_order_and_lag_error(ref_plate, convergence_runs):

@@ -10,6 +10,7 @@ damped SDOF solution.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import math
 
 import numpy as np
@@ -143,3 +144,20 @@ def test_cli_json_and_reproduction_file(validated, tmp_path):
     assert doc["reproduction"] == str(out) and out.read_text().startswith("# Reproduction")
     assert_allclose(doc["per_test"]["T04"]["models"]["linear"]["peak_plate_n"],
                     s["per_test"]["T04"]["models"]["linear"]["peak_plate_n"], rtol=1e-12)
+
+
+def test_archive_group_matches_schema(validated):
+    import jsonschema
+
+    from pipeline.io import archive as arc
+    from pipeline.io.layout import describe
+
+    path, _ = validated
+    schema = json.loads((Path(__file__).resolve().parents[1] / "schemas" /
+                         "identify_validate.schema.json").read_text())
+    with arc.open_read(path) as f:
+        doc = describe(f)
+    jsonschema.validate(doc, schema)
+    del doc["members"]["validate"]["members"]["per_test"]
+    with pytest.raises(jsonschema.ValidationError, match="'per_test' is a required property"):
+        jsonschema.validate(doc, schema)

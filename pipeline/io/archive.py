@@ -48,7 +48,10 @@ def atomic_path(target: str | os.PathLike, *, suffix: str = "") -> Iterator[Path
     """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".tmp-{target.name}.", suffix=suffix, dir=target.parent)
+    # The writer's PID is in the name so that a later run can tell the leftovers of a
+    # killed writer (see remove_stale_temporaries) from the file of a live one.
+    fd, tmp = tempfile.mkstemp(prefix=f".tmp-{target.name}.{os.getpid()}.", suffix=suffix,
+                               dir=target.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -65,6 +68,32 @@ def atomic_path(target: str | os.PathLike, *, suffix: str = "") -> Iterator[Path
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+def remove_stale_temporaries(folder: str | os.PathLike, /) -> list[str]:
+    """Delete the temporary files of :func:`atomic_path` left by writers that are dead.
+
+    A writer killed (SIGKILL, power loss) before its rename leaves ``.tmp-<name>.<pid>.*``
+    behind; the target itself is intact. Files whose PID is still running are kept.
+    Returns the names removed.
+    """
+    removed = []
+    for p in Path(folder).glob(".tmp-*"):
+        parts = p.name.split(".")
+        pid = next((int(x) for x in parts if x.isdigit()), None)
+        if pid is None or pid == os.getpid():
+            continue
+        try:
+            os.kill(pid, 0)
+            continue  # alive (or not ours to judge)
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue
+        with contextlib.suppress(OSError):
+            p.unlink()
+            removed.append(p.name)
+    return removed
 
 
 def write_text_atomic(target: str | os.PathLike, text: str) -> None:
@@ -229,7 +258,21 @@ def provenance(command: list[str] | None = None) -> dict[str, Any]:
         "command": list(sys.argv if command is None else command),
         "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "python": sys.version.split()[0],
+        "libraries": _library_versions(),
     }
+
+
+def _library_versions() -> dict[str, str | None]:
+    """Versions of the numerical libraries results depend on (None if not installed)."""
+    from importlib import metadata
+
+    out: dict[str, str | None] = {}
+    for name in ("numpy", "scipy", "numba", "h5py", "ezc3d"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
 
 
 def sha256_file(path: str | os.PathLike) -> str:
@@ -257,6 +300,8 @@ def write_stage_record(f: h5py.File, stage: str, *, config: Mapping[str, Any],
     g.attrs["input_hash"] = input_hash
     g.attrs["completed_utc"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     g.attrs["version"] = __version__
+    # the code that produced this stage's result (stages may run long after ingest)
+    g.attrs["git_commit"] = git_commit() or ""
     if extra:
         write_dict(g, extra)
 
@@ -275,14 +320,23 @@ def stage_is_current(f: h5py.File, stage: str, *, config: Mapping[str, Any],
     return bool(rec) and rec.get("input_hash") == input_hash and rec.get("config") == dumps(config)
 
 
+#: Attributes describing a run rather than content: left out of :func:`group_hash`, so that
+#: input hashes do not change when an identical result is written again at another time.
+RUN_ATTRS = frozenset({"completed_utc", "provenance"})
+
+
 def group_hash(g: h5py.Group) -> str:
-    """Content hash of every dataset and attribute under ``g`` (deterministic order)."""
+    """Content hash of every dataset and attribute under ``g`` (deterministic order).
+
+    The run-metadata attributes :data:`RUN_ATTRS` (completion time, provenance: command
+    line, creation time) are left out.
+    """
     h = hashlib.sha256()
 
     def visit(obj: h5py.Group | h5py.Dataset, name: str) -> None:
         h.update(name.encode())
         for k in sorted(obj.attrs):
-            if k == "completed_utc":
+            if k in RUN_ATTRS:
                 continue
             h.update(k.encode())
             h.update(repr(obj.attrs[k]).encode())
@@ -389,7 +443,7 @@ def session_meta(f: h5py.File) -> dict[str, Any]:
 
 
 __all__ = [
-    "atomic_path", "write_text_atomic", "create", "update", "open_read", "write_dict",
+    "atomic_path", "remove_stale_temporaries", "write_text_atomic", "create", "update", "open_read", "write_dict",
     "read_dict", "replace_group", "provenance", "sha256_file", "content_hash", "dumps",
     "write_stage_record", "stage_record", "stage_is_current", "group_hash", "write_trial",
     "write_failed_trial", "trial_ids", "read_trial", "session_meta", "PLATE_UNITS",

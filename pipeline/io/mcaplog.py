@@ -1,8 +1,10 @@
 """MCAP logs through the ``mcap`` library: JSON messages on JSON-schema channels.
 
 Named ``mcaplog`` so that it never shadows the ``mcap`` package. The schemas live in
-``schemas/mcap/<name>.json`` (one file per schema, ``"type": "object"``); every message
-carries a Foxglove-style ``timestamp: {sec, nsec}`` equal to its log time. Log and
+``schemas/mcap/<name>.json`` (one file per schema, ``"type": "object"``); every message of
+the package's own schemas (``pipeline.*``) carries a Foxglove-style ``timestamp: {sec,
+nsec}`` equal to its log time (Foxglove's well-known ``foxglove.*`` schemas are written as
+given; their entities carry their own timestamps). Log and
 publish times are integers in ns. Floats that are NaN/inf are written as ``null`` (JSON
 has no NaN).
 
@@ -127,7 +129,8 @@ class McapLog:
         """
         if topic not in self._channels:
             raise ConfigError("topic not registered (call channel() first)", field=topic)
-        msg = {"timestamp": stamp(log_time_ns), **clean(message)}
+        msg = clean(message) if self._channels[topic][1].startswith("foxglove.") else \
+            {"timestamp": stamp(log_time_ns), **clean(message)}  # well-known: as given
         data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
         self._writer.add_message(channel_id=self._channels[topic][0], log_time=int(log_time_ns),
                                  publish_time=int(log_time_ns), data=data,

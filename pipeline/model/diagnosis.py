@@ -91,8 +91,8 @@ class Settings:
     coupling: str = "monolithic"
     z: float = 3.0
     min_shrink_pct: float = 5.0
-    popsize: int = 12
-    maxiter: int = 60
+    popsize: int = 20
+    maxiter: int = 120
     refine_maxiter: int = 400
     seed: int = 7
     max_effects: int = 3
@@ -100,6 +100,12 @@ class Settings:
     rate: float = 1000.0
     max_shift: float = 0.001
     shift_step: float = 5e-6
+    candidates: tuple[str, ...] = ()
+    """Effects tried (empty: every registered one)."""
+    jobs: int = 1
+    """Worker processes fitting the candidates of a round in parallel."""
+    effect_modules: tuple[str, ...] = ()
+    """User effect modules the worker processes import (they register themselves)."""
     mass_range_frac: tuple[float, float] = (0.25, 1.0)
     freq_range_hz: tuple[float, float] = (5.0, 200.0)
     zeta_range: tuple[float, float] = (0.01, 0.70)
@@ -148,29 +154,43 @@ class Simulator:
         v = np.sqrt(2.0 * self.settings.g * np.asarray(heights, float))
         return self.spec.kernel_params(x, ctx=self.ctx, impact_velocity=v)
 
-    def rss(self, x: np.ndarray, trials: Sequence[TrialData], *, stop: float) -> np.ndarray:
+    def rss(self, x: np.ndarray, trials: Sequence[TrialData], *, stop: float,
+            shift: np.ndarray | None = None) -> np.ndarray:
         """Residual sum of squares (N^2) over the samples in (0, stop] of all ``trials``,
-        one value per row of ``x``. Unstable or failed sets cost +inf.
+        one value per row of ``x``; the model is evaluated at ``t + shift`` (s, one shift
+        per row, 0 if None). Unstable or failed sets cost +inf.
 
-        One kernel call: every (trial, row) pair is a parameter set, sampled at the union
-        of the trials' sample instants (each trial has its own sub-sample impact phase).
+        One kernel call: every (trial, row) pair is a parameter set, recorded on the
+        step grid and interpolated linearly at the shifted instants (what the kernel's
+        own sampling does).
         """
         x = np.atleast_2d(x)
         nx = x.shape[0]
+        tau = np.zeros(nx) if shift is None else np.broadcast_to(np.asarray(shift, float),
+                                                                  (nx,))
+        h = self.settings.dt
         sel = [tr.mask(start=0.0, stop=stop, after_contact=True) for tr in trials]
-        times = [tr.t[m] for tr, m in zip(trials, sel)]
-        union = np.unique(np.concatenate(times))
-        cols = [np.searchsorted(union, t) for t in times]
+        t_end = max(float(tr.t[m].max()) for tr, m in zip(trials, sel)) + float(
+            np.max(np.abs(tau)))
+        n = int(math.ceil(t_end / h)) + 2
+        grid = np.arange(n + 1) * h
         p = self._params(np.tile(x, (len(trials), 1)),
                          np.repeat([tr.height for tr in trials], nx))
         self.n_sims += nx * len(trials)
-        out = _batch(nx * len(trials), params=p, coupling=self.settings.coupling,
-                     dt=self.settings.dt, duration=float(union[-1]) + 3 * self.settings.dt,
-                     sample_times=union, return_samples=True, g=self.settings.g, **self.flags)
+        out = _batch(nx * len(trials), params=p, coupling=self.settings.coupling, dt=h,
+                     duration=float(grid[-1]) + h, sample_times=grid, return_samples=True,
+                     g=self.settings.g, **self.flags)
         S = np.asarray(out.samples, dtype=float)
         tot = np.zeros(nx)
-        for j, (tr, m, c) in enumerate(zip(trials, sel, cols)):
-            pred = S[j * nx:(j + 1) * nx][:, c]
+        rows = np.arange(nx)[:, None]
+        for j, (tr, m) in enumerate(zip(trials, sel)):
+            tt = tr.t[m][None, :] + tau[:, None]             # (nx, k) model instants
+            u = np.clip(tt / h, 0.0, n - 1e-9)
+            i0 = np.floor(u).astype(np.int64)
+            w = u - i0
+            blk = S[j * nx:(j + 1) * nx]
+            pred = (1.0 - w) * blk[rows, i0] + w * blk[rows, i0 + 1]
+            pred = np.where(tt >= 0.0, pred, 0.0)
             tot += np.sum((tr.measured[m][None, :] - pred) ** 2, axis=1)
         return np.where(np.isfinite(tot), tot, np.inf)
 
@@ -273,6 +293,10 @@ def relative_scales(spec: fx.ModelSpec, x: np.ndarray, /, *, ctx: fx.ModelContex
 
 
 # --------------------------------------------------------------------------- fitting
+SHIFT = "time_shift_s"
+"""Nuisance coordinate of every fit: one shift (s) of the model against the identification
+trials' detected impact instants (model evaluated at t + shift)."""
+
 @dataclass(frozen=True)
 class _Space(ident.ParameterSpace):
     """A model's coordinates as an identification search space (coordinates pass through)."""
@@ -314,6 +338,11 @@ class Fit:
     def k(self) -> int:
         return len(self.names)
 
+    @property
+    def x_model(self) -> np.ndarray:
+        """The model's coordinates (without the nuisance time shift)."""
+        return self.x[:-1] if self.names and self.names[-1] == SHIFT else self.x
+
     def criteria(self) -> dict[str, float]:
         return res.information_criteria(self.cost, self.n, self.k)
 
@@ -339,7 +368,12 @@ def fit(spec: fx.ModelSpec, ident_trials: Sequence[TrialData], /, *,
     if not ident_trials:
         raise ModelError("no identification trial", field="ident_trials")
     coords = spec.coordinates(ctx)
+    if settings.max_shift > 0:
+        # the common shift of the identification trials' detected impact instants
+        coords = coords + (fx.Coordinate(SHIFT, -settings.max_shift, settings.max_shift,
+                                         0.0, "s", "nuisance"),)
     names = tuple(c.name for c in coords)
+    nm = len(coords) - (1 if settings.max_shift > 0 else 0)
     lo = np.array([c.lo for c in coords])
     hi = np.array([c.hi for c in coords])
     space = _Space(names, tuple(zip(lo, hi)), ctx.dummy_mass)
@@ -350,7 +384,9 @@ def fit(spec: fx.ModelSpec, ident_trials: Sequence[TrialData], /, *,
         raise ModelError("no sample in the fit window", field="fit_window_s")
 
     def evaluate(p: Mapping[str, np.ndarray]) -> np.ndarray:
-        return sim.rss(p["x"], ident_trials, stop=settings.fit_window)
+        X = p["x"]
+        return sim.rss(X[:, :nm], ident_trials, stop=settings.fit_window,
+                       shift=X[:, nm] if nm < X.shape[1] else None)
 
     init = []
     for s in starts:
@@ -368,10 +404,10 @@ def fit(spec: fx.ModelSpec, ident_trials: Sequence[TrialData], /, *,
         if c < c_start:
             x_start, c_start = np.asarray(pt, float), c
     ref = ident.refine(space, x_start, lambda x: float(evaluate({"x": x[None, :]})[0]),
-                       maxiter=settings.refine_maxiter, xatol=1e-5, fatol=1e-9)
+                       maxiter=settings.refine_maxiter, xatol=1e-5)
     x, cost = (ref.x, ref.cost) if ref.cost <= c_start else (x_start, c_start)
     v = math.sqrt(2.0 * settings.g * ident_trials[0].height)
-    si = {k: float(a[0]) for k, a in spec.kernel_params(x, ctx=ctx,
+    si = {k: float(a[0]) for k, a in spec.kernel_params(np.asarray(x)[:nm], ctx=ctx,
                                                         impact_velocity=v).items()}
     return Fit(spec, names, np.asarray(x, float), float(cost), n,
                dict(zip(names, map(float, x))), si,
@@ -536,7 +572,7 @@ def _evaluate_candidate(prob: Problem, current: Fit, cur_preds: list[np.ndarray]
                         bands: Mapping[str, tuple]) -> tuple[dict[str, Any], Fit, list]:
     spec = current.spec.plus(effect)
     f = fit(spec, prob.ident, ctx=prob.ctx, settings=settings, starts=[current.values])
-    preds = Simulator(spec, prob.ctx, settings).predict(f.x, prob.heldout)
+    preds = Simulator(spec, prob.ctx, settings).predict(f.x_model, prob.heldout)
     g = gap_measures(prob.heldout, preds, settings=settings, bands=bands)
     masks = eval_masks(prob.heldout, settings)
     d2 = float(sum(np.sum((a - b)[m] ** 2) for a, b, m in zip(preds, cur_preds, masks)))
@@ -568,17 +604,46 @@ def _evaluate_candidate(prob: Problem, current: Fit, cur_preds: list[np.ndarray]
     return entry, f, preds
 
 
+def _worker_init(modules: tuple[str, ...]) -> None:
+    fx.load_modules(modules)
+
+
+def _candidate_job(args: tuple) -> tuple[dict[str, Any], Fit, list]:
+    prob, current, cur_preds, cur_gap, name, settings, bands = args
+    return _evaluate_candidate(prob, current, cur_preds, cur_gap, name, settings=settings,
+                               bands=bands)
+
+
+def executor(settings: Settings, /) -> Any:
+    """A process pool for the candidate fits (None for ``jobs <= 1``).
+
+    Spawned, not forked: numba's threading layer must not be forked once started.
+    """
+    if settings.jobs <= 1:
+        return None
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(max_workers=settings.jobs, mp_context=mp.get_context("spawn"),
+                               initializer=_worker_init,
+                               initargs=(tuple(settings.effect_modules),))
+
+
 def rank(prob: Problem, current: Fit, cur_preds: list[np.ndarray], /, *,
          settings: Settings, names: Sequence[str] | None = None,
-         progress: Callable[[str], None] | None = None) -> tuple[list[dict], dict[str, Any]]:
+         progress: Callable[[str], None] | None = None,
+         pool: Any = None) -> tuple[list[dict], dict[str, Any]]:
     """Refit every applicable effect on top of ``current``; rank by held-out gap.
 
     Returns the ranking (best first; effects that cannot be added come last with their
-    reason) and ``{effect: (Fit, held-out predictions)}`` of the fitted ones.
+    reason) and ``{effect: (Fit, held-out predictions)}`` of the fitted ones. With a
+    ``pool`` (:func:`executor`) the candidates are fitted in parallel; every fit is
+    deterministic (seeded), so the result does not depend on it.
     """
     bands = model_bands(current, prob.ctx, settings)
     cur_gap = gap_measures(prob.heldout, cur_preds, settings=settings, bands=bands)
     fitted, skipped, fits = [], [], {}
+    todo = []
     for name in (names if names is not None else fx.names()):
         why = fx.get(name).applicable(current.spec.effects)
         if why:
@@ -586,10 +651,23 @@ def rank(prob: Problem, current: Fit, cur_preds: list[np.ndarray], /, *,
                             "gap_before": cur_gap["rms_N"], "gap_after": None,
                             "shrink_pct": None, "params": {}})
             continue
+        todo.append(name)
+    jobs = [(prob, current, cur_preds, cur_gap, n, settings, bands) for n in todo]
+    results = None
+    if pool is not None and len(jobs) > 1:
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            results = list(pool.map(_candidate_job, jobs))
+        except BrokenProcessPool:
+            # A worker died (e.g. a script without an ``if __name__ == "__main__"`` guard
+            # under the spawn start method): the same fits, in this process.
+            results = None
+    if results is None:
+        results = [_candidate_job(j) for j in jobs]
+    for name, (entry, f, preds) in zip(todo, results):
         if progress:
             progress(name)
-        entry, f, preds = _evaluate_candidate(prob, current, cur_preds, cur_gap, name,
-                                              settings=settings, bands=bands)
         fitted.append(entry)
         fits[name] = (f, preds)
     fitted.sort(key=lambda e: (e["gap_after"], e["effect"]))
@@ -620,6 +698,39 @@ def selected(entry: Mapping[str, Any], gap_before: Mapping[str, Any], /, *,
                   f"{entry['noise_threshold_N2']:.3g} N^2)")
 
 
+def _select(prob: Problem, base_fit: Fit, cur_preds: list[np.ndarray],
+            base_gap: Mapping[str, Any], /, *, settings: Settings, pool: Any,
+            say: Callable[[str], None]) -> tuple:
+    """Forward selection (issue part 3); returns the final state and the rounds."""
+    ctx = prob.ctx
+    current, steps, rounds = base_fit, [], []
+    first_ranking: list[dict] = []
+    gap_now = base_gap
+    reason = "maximum number of effects reached"
+    for r in range(settings.max_effects):
+        ranking, fits = rank(prob, current, cur_preds, settings=settings,
+                             names=list(settings.candidates) or None, pool=pool,
+                             progress=lambda n: say(f"round {r + 1}: {n}"))
+        if r == 0:
+            first_ranking = ranking
+        best = ranking[0] if ranking else {"status": "none"}
+        ok, why = selected(best, gap_now, noise=prob.noise, settings=settings)
+        rounds.append({"round": r + 1, "model": list(current.spec.effects),
+                       "gap_before": gap_now["rms_N"], "ranking": ranking,
+                       "selected": best["effect"] if ok else None, "reason": why})
+        if not ok:
+            reason = why
+            break
+        current, cur_preds = fits[best["effect"]]
+        gap_now = gap_measures(prob.heldout, cur_preds, settings=settings,
+                               bands=model_bands(current, ctx, settings))
+        steps.append({"effect": best["effect"], "gap_after": gap_now["rms_N"],
+                      "gap_to_noise": gap_now["rms_N"] / prob.noise.sigma
+                      if prob.noise.sigma > 0 else None,
+                      "shrink_pct": best["shrink_pct"], "params": best["params"]})
+    return current, cur_preds, gap_now, steps, rounds, first_ranking, reason
+
+
 def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
              starts: Sequence[Mapping[str, float]] = (),
              progress: Callable[[str], None] | None = None) -> dict[str, Any]:
@@ -646,45 +757,33 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
     lin_spec = fx.ModelSpec(tuple(e for e in spec.effects if e != "bilinear_body"), **ranges)
     say(f"fit baseline {baseline}")
     lin_fit = fit(lin_spec, prob.ident, ctx=prob.ctx, settings=settings, starts=starts)
-    x_max, v_max = relative_scales(lin_spec, lin_fit.x, ctx=prob.ctx,
+    x_max, v_max = relative_scales(lin_spec, lin_fit.x_model, ctx=prob.ctx,
                                    height=prob.ident[0].height, settings=settings)
     ctx = prob.ctx.with_scales(x_max=x_max, v_max=v_max)
     prob = replace(prob, ctx=ctx)
     base_fit = lin_fit if spec == lin_spec else fit(
         spec, prob.ident, ctx=ctx, settings=settings, starts=[lin_fit.values, *starts])
     sim = Simulator(spec, ctx, settings)
-    all_preds = sim.predict(base_fit.x, prob.trials)
+    all_preds = sim.predict(base_fit.x_model, prob.trials)
     bands = model_bands(base_fit, ctx, settings)
     located = locate(prob.trials, all_preds, settings=settings, bands=bands, noise=prob.noise)
     by_id = {tr.trial_id: p for tr, p in zip(prob.trials, all_preds)}
     cur_preds = [by_id[tr.trial_id] if tr.trial_id in by_id else
-                 sim.predict(base_fit.x, [tr])[0] for tr in prob.heldout]
+                 sim.predict(base_fit.x_model, [tr])[0] for tr in prob.heldout]
     base_gap = gap_measures(prob.heldout, cur_preds, settings=settings, bands=bands)
 
     current, steps, rounds = base_fit, [], []
     first_ranking: list[dict] = []
     gap_now = base_gap
     reason = "maximum number of effects reached"
-    for r in range(settings.max_effects):
-        ranking, fits = rank(prob, current, cur_preds, settings=settings,
-                             progress=lambda n: say(f"round {r + 1}: {n}"))
-        if r == 0:
-            first_ranking = ranking
-        best = ranking[0] if ranking else {"status": "none"}
-        ok, why = selected(best, gap_now, noise=prob.noise, settings=settings)
-        rounds.append({"round": r + 1, "model": list(current.spec.effects),
-                       "gap_before": gap_now["rms_N"], "ranking": ranking,
-                       "selected": best["effect"] if ok else None, "reason": why})
-        if not ok:
-            reason = why
-            break
-        current, cur_preds = fits[best["effect"]]
-        gap_now = gap_measures(prob.heldout, cur_preds, settings=settings,
-                               bands=model_bands(current, ctx, settings))
-        steps.append({"effect": best["effect"], "gap_after": gap_now["rms_N"],
-                      "gap_to_noise": gap_now["rms_N"] / prob.noise.sigma
-                      if prob.noise.sigma > 0 else None,
-                      "shrink_pct": best["shrink_pct"], "params": best["params"]})
+    pool = executor(settings)
+    try:
+        out = _select(prob, base_fit, cur_preds, base_gap, settings=settings, pool=pool,
+                      say=say)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    current, cur_preds, gap_now, steps, rounds, first_ranking, reason = out
     effects_sel = [s["effect"] for s in steps]
     remaining = gap_now["rms_N"]
     verdict = {

@@ -104,6 +104,24 @@ def cost_samples(time: np.ndarray, force: np.ndarray, /, *, impact_time: float,
     return t[sel] - impact_time, meas, tare
 
 
+def baseline_noise(time: np.ndarray, force: np.ndarray, /, *, impact_time: float,
+                   baseline: float = 0.1, guard: float = 0.002) -> float:
+    """Standard deviation (N) of the pre-impact stretch used as the tare (the noise floor
+    a good fit's residual should approach). NaN if fewer than 3 samples."""
+    t = np.asarray(time, dtype=float)
+    base = (t >= impact_time - guard - baseline) & (t <= impact_time - guard)
+    vals = np.asarray(force, dtype=float)[base]
+    return float(np.std(vals, ddof=1)) if vals.size >= 3 else float("nan")
+
+
+def at_bounds(space: "ParameterSpace", x: np.ndarray, /, *, frac: float = 0.005) -> list[str]:
+    """Names of the coordinates within ``frac`` of their range from a bound."""
+    x = np.asarray(x, dtype=float)
+    span = space.upper - space.lower
+    near = (x - space.lower < frac * span) | (space.upper - x < frac * span)
+    return [n for n, b in zip(space.names, near) if b]
+
+
 # --------------------------------------------------------------------------- parameters
 def modal_to_physical(mass: np.ndarray, freq_hz: np.ndarray,
                       zeta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -338,7 +356,7 @@ class RefineResult:
 
 
 def refine(space: ParameterSpace, x0: np.ndarray, cost: Callable[[np.ndarray], float], /,
-           *, xatol: float = 1e-6, fatol: float = 1e-10, maxiter: int = 4000,
+           *, xatol: float = 1e-5, frtol: float = 1e-9, maxiter: int = 4000,
            extra_bounds: Sequence[tuple[float, float]] = (),
            extra_x0: Sequence[float] = ()) -> RefineResult:
     """Bounded local refinement (scipy Nelder-Mead) in coordinates scaled to [0, 1].
@@ -356,8 +374,10 @@ def refine(space: ParameterSpace, x0: np.ndarray, cost: Callable[[np.ndarray], f
     cost : callable
         ``cost(x) -> float`` where ``x`` holds the body coordinates followed by the extra
         ones (e.g. a fitted time offset).
-    xatol, fatol, maxiter : keyword-only
-        Nelder-Mead tolerances on the *scaled* coordinates and on the cost (N^2).
+    xatol, frtol, maxiter : keyword-only
+        Nelder-Mead tolerances: on the coordinates scaled to [0, 1] (1e-5 of a range is
+        0.002 Hz of 5-200 Hz) and on the cost *relative* to the start cost (scipy's fatol
+        is absolute; costs range from 1e-1 to 1e5 N^2 between data sets).
     extra_bounds, extra_x0 : keyword-only
         Bounds and start values of extra coordinates appended after the body ones.
 
@@ -388,7 +408,8 @@ def refine(space: ParameterSpace, x0: np.ndarray, cost: Callable[[np.ndarray], f
                                         (1 if u0[i] < 0.95 else -1), 0, 1)
                                 for i in range(len(u0))])
     res = minimize(scaled_cost, u0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * len(u0),
-                   options={"xatol": xatol, "fatol": fatol, "maxiter": maxiter,
+                   options={"xatol": xatol, "fatol": max(frtol * abs(f0), 1e-300),
+                            "maxiter": maxiter,
                             "initial_simplex": simplex})
     u, f = (res.x, float(res.fun)) if res.fun <= f0 else (u0, f0)
     x = lo + np.clip(u, 0.0, 1.0) * span
@@ -560,7 +581,7 @@ def local_curvature(cost: Callable[[np.ndarray], float], x: np.ndarray, /, *,
 
 __all__ = [
     "Evaluator", "Mapper", "LINEAR_NAMES", "BILINEAR_NAMES", "local_map", "cost_samples",
-    "modal_to_physical", "ParameterSpace", "linear_space", "bilinear_space", "grid_axis",
+    "baseline_noise", "at_bounds", "modal_to_physical", "ParameterSpace", "linear_space", "bilinear_space", "grid_axis",
     "chunk_bounds", "grid_points", "GridResult", "grid_search", "RefineResult", "refine",
     "population_search", "spread", "local_curvature",
 ]

@@ -14,6 +14,16 @@ Per-set constants (Newmark effective masses and their inverses for every contact
 are computed once per chunk. Memory is O(n_sets) (a few dozen float64 per set), never
 O(n_sets * n_steps).
 
+Two compiled kernels serve every combination through run-time flags: ``_run_fast`` (one-
+body child, Kelvin-Voigt contact, no sensor: linear or bilinear, rigid or SDOF surface,
+both couplings and dampers), whose per-step loops over the chunk are straight-line code
+that LLVM vectorises (rare events -- a step to recompute, the start or end of the contact
+phase -- are flagged and handled in a scalar loop only at the steps where they occur);
+and ``_run`` (everything, including Hunt-Crossley, the sensor and the two-body child).
+Both are tested against :func:`pipeline.model.simulate.simulate` and against each other.
+The fast path's helpers use ``fastmath={"contract"}`` (fused multiply-add only: changes
+round-off, not results beyond it).
+
 Sampling: ``sample_times`` need not lie on the step grid; the plate force is interpolated
 linearly between the two neighbouring steps. The interpolation error is at most
 ``dt^2 / 8 * max|F''|``; for a 370 Hz plate at dt = 1e-5 s that is
@@ -47,12 +57,18 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+import llvmlite.binding as _llvm
 import numpy as np
 from numba import njit, prange
 
 from ..errors import ModelError
 from . import newmark
 from .simulate import check_options, n_steps_for
+
+# The fast path's vector loops read ~30 and write ~11 arrays; LLVM's default limit of 8
+# run-time pointer-overlap checks would keep them scalar (checks run once per loop).
+_llvm.set_option("pipeline", "-runtime-memory-check-threshold=2048")
+_llvm.set_option("pipeline", "-vectorize-memory-check-threshold=2048")
 
 #: Parameter names and defaults (None: required). Units: kg, N/m, N*s/m, m/s, m, Hz.
 PARAMS: dict[str, float | None] = {
@@ -94,7 +110,7 @@ def _sel(c, a, b):
     return a if c else b
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def _run(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples, chunk):
     """The kernel. ``par`` (16, n) packed inputs; ``flags`` int64 array:
     [rigid, monolithic, clip, hunt, two_body, sensor, early_exit, record_samples,
@@ -431,9 +447,9 @@ def _run(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples, chu
 # The hot loops of the fast path are small separate functions with straight-line bodies
 # (both operands loaded before a select, no short-circuit logic, no values live after the
 # loop) so that LLVM vectorises them over the chunk's sets.
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _fp_mode(nc, nclip, xh, vh, xf, vf, k1, k2, c1, c2, xbl, vbl, phase,
-             kks, ccs, mcs, ons, fis, ds, dds, event):
+             kks, ccs, ons, fis, ds, dds, event):
     for jj in range(nc):
         d = xh[jj] - xf[jj]
         dd = vh[jj] - vf[jj]
@@ -448,38 +464,31 @@ def _fp_mode(nc, nclip, xh, vh, xf, vf, k1, k2, c1, c2, xbl, vbl, phase,
         event[jj] = ((ph == 0) & on) | ((ph == 1) & (~on))
         kks[jj] = kk
         ccs[jj] = cc
-        mcs[jj] = (2 if kb else 0) + (1 if cb else 0)
         ons[jj] = on
         fis[jj] = fi
         ds[jj] = d
         dds[jj] = dd
 
 
-@njit(cache=True)
-def _fp_mono(nc, h, g, nclip, rigid, xh, vh, xf, vf, xho, vho, xfo, vfo, imh, mh, imf, kf, cf,
-             q0, q1, q2, q3, q4, ih0, ih1, ih2, ih3, ih4, kks, ccs, mcs, ons, ds, dds,
-             redo, fout, praw):
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _fp_mono(nc, h, g, nclip, rigid, xh, vh, xf, vf, xhn, vhn, xfn, vfn, imh, mh, imf, kf, cf,
+             Pe, kks, ccs, ons, ds, dds, redo, fout, praw):
     bnm = 0.25 * h * h
     gnm = 0.5 * h
     for jj in range(nc):
         on = ons[jj]
-        kk = kks[jj]; cc = ccs[jj]; mc = mcs[jj]
+        kk = kks[jj]; cc = ccs[jj]
         kon = kk if on else 0.0
         con = cc if on else 0.0
         d = ds[jj]; dd = dds[jj]
         F0 = kon * d + con * dd
         xh0 = xh[jj]; vh0 = vh[jj]; xf0 = xf[jj]; vf0 = vf[jj]
-        a0 = q0[jj]; a1 = q1[jj]; a2 = q2[jj]; a3 = q3[jj]; a4 = q4[jj]
-        b0 = ih0[jj]; b1 = ih1[jj]; b2 = ih2[jj]; b3 = ih3[jj]; b4 = ih4[jj]
-        qa = a4 if mc == 3 else a3
-        qb = a2 if mc == 1 else a1
-        q = qa if mc >= 2 else qb
-        q = q if on else a0
-        ia = b4 if mc == 3 else b3
-        ib = b2 if mc == 1 else b1
-        ihh = ia if mc >= 2 else ib
-        ihh = ihh if on else b0
+        mhj = mh[jj]
+        # the same expressions as the per-set constants of the general kernel
         e = gnm * con + bnm * kon
+        qv = 1.0 / (Pe[jj] + e)
+        q = 0.0 if rigid else qv
+        ihh = 1.0 / (mhj + e - e * e * q)
         ah0 = g - F0 * imh[jj]
         xht = xh0 + h * vh0 + bnm * ah0
         vht = vh0 + gnm * ah0
@@ -488,7 +497,7 @@ def _fp_mono(nc, h, g, nclip, rigid, xh, vh, xf, vf, xho, vho, xfo, vfo, imh, mh
         xft = xf0 + h * vf0 + bnm * af0
         vft = vf0 + gnm * af0
         Ft = kon * (xht - xft) + con * (vht - vft)
-        rh = mh[jj] * g - Ft
+        rh = mhj * g - Ft
         rf = Ft - kfj * xft - cfj * vft
         ahn = (rh + e * q * rf) * ihh
         afn = (rf + e * ahn) * q
@@ -505,11 +514,10 @@ def _fp_mono(nc, h, g, nclip, rigid, xh, vh, xf, vf, xho, vho, xfo, vfo, imh, mh
         fout[jj] = fo
         pp = kfj * xf1 + cfj * vf1
         praw[jj] = fo if rigid else pp
-        xho[jj] = xh0; vho[jj] = vh0; xfo[jj] = xf0; vfo[jj] = vf0
-        xh[jj] = xh1; vh[jj] = vh1; xf[jj] = xf1; vf[jj] = vf1
+        xhn[jj] = xh1; vhn[jj] = vh1; xfn[jj] = xf1; vfn[jj] = vf1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _fp_stag(nc, h, g, nclip, rigid, xh, vh, xf, vf, imh, mh, imf, kf, cf, iP, kks, ccs, ons,
              ds, dds, Pprev, fout, praw):
     bnm = 0.25 * h * h
@@ -550,7 +558,7 @@ def _fp_stag(nc, h, g, nclip, rigid, xh, vh, xf, vf, imh, mh, imf, kf, cf, iP, k
         xh[jj] = xh1; vh[jj] = vh1; xf[jj] = xf1; vf[jj] = vf1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _fp_peaks(nc, ti, fout, praw, pkc, tpc, pkp, tpp, yprev_out):
     for jj in range(nc):
         fo = fout[jj]
@@ -564,7 +572,7 @@ def _fp_peaks(nc, ti, fout, praw, pkc, tpc, pkp, tpp, yprev_out):
         tpp[jj] = ti if up_p else tp
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _fp_count(nc, flags):
     s = 0
     for jj in range(nc):
@@ -572,7 +580,7 @@ def _fp_count(nc, flags):
     return s
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples, chunk):
     """Fast path for the one-body child, Kelvin-Voigt contact, no sensor (linear or
     bilinear body, rigid or SDOF surface, both couplings, both dampers).
@@ -605,11 +613,7 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
         mh = np.empty(nc); imh = np.empty(nc); imf = np.empty(nc); kf = np.empty(nc)
         cf = np.empty(nc); mf = np.empty(nc); k1 = np.empty(nc); c1 = np.empty(nc)
         k2 = np.empty(nc); c2 = np.empty(nc); xbl = np.empty(nc); vbl = np.empty(nc)
-        iP = np.empty(nc); pbound = np.empty(nc)
-        ih0 = np.empty(nc); ih1 = np.empty(nc); ih2 = np.empty(nc); ih3 = np.empty(nc)
-        ih4 = np.empty(nc)
-        q0 = np.empty(nc); q1 = np.empty(nc); q2 = np.empty(nc); q3 = np.empty(nc)
-        q4 = np.empty(nc)
+        iP = np.empty(nc); pbound = np.empty(nc); Pe = np.empty(nc)
         for jj in range(nc):
             j = j0 + jj
             mh[jj] = par[_MH, j]; imh[jj] = 1.0 / par[_MH, j]
@@ -618,37 +622,18 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
             xbl[jj] = par[_XBL, j]; vbl[jj] = par[_VBL, j]
             if rigid:
                 mf[jj] = 0.0; imf[jj] = 0.0; kf[jj] = 0.0; cf[jj] = 0.0
-                Pe = 0.0; iP[jj] = 0.0; pbound[jj] = 0.0
+                Pe[jj] = 0.0; iP[jj] = 0.0; pbound[jj] = 0.0
             else:
                 mf[jj] = par[_MF, j]; imf[jj] = 1.0 / par[_MF, j]
                 kf[jj] = par[_KF, j]; cf[jj] = par[_CF, j]
-                Pe = mf[jj] + gnm * cf[jj] + bnm * kf[jj]
-                iP[jj] = 1.0 / Pe
+                Pe[jj] = mf[jj] + gnm * cf[jj] + bnm * kf[jj]
+                iP[jj] = 1.0 / Pe[jj]
                 pbound[jj] = math.sqrt(kf[jj] + cf[jj] * cf[jj] / mf[jj])
-            for m in range(5):
-                if m == 0:
-                    e = 0.0
-                else:
-                    kk = k1[jj] if m <= 2 else k2[jj]
-                    cc = c1[jj] if (m % 2) == 1 else c2[jj]
-                    e = gnm * cc + bnm * kk
-                q = 0.0 if rigid else 1.0 / (Pe + e)
-                ihv = 1.0 / (mh[jj] + e - e * e * q)
-                if m == 0:
-                    ih0[jj] = ihv; q0[jj] = q
-                elif m == 1:
-                    ih1[jj] = ihv; q1[jj] = q
-                elif m == 2:
-                    ih2[jj] = ihv; q2[jj] = q
-                elif m == 3:
-                    ih3[jj] = ihv; q3[jj] = q
-                else:
-                    ih4[jj] = ihv; q4[jj] = q
         # state at t_{i-1}, the start-of-step copy for recomputation, per-step values
         xh = np.zeros(nc); vh = np.empty(nc); xf = np.zeros(nc); vf = np.zeros(nc)
         xho = np.zeros(nc); vho = np.zeros(nc); xfo = np.zeros(nc); vfo = np.zeros(nc)
         kks = np.zeros(nc); ccs = np.zeros(nc); ons = np.zeros(nc, np.bool_)
-        mcs = np.zeros(nc, np.int64); redo = np.zeros(nc, np.bool_)
+        redo = np.zeros(nc, np.bool_)
         fout = np.zeros(nc); praw = np.zeros(nc)
         Pprev = np.zeros(nc); yprev = np.zeros(nc)
         pkc = np.full(nc, -np.inf); pkp = np.full(nc, -np.inf)
@@ -685,7 +670,7 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
                     break
             # (1) contact state and coefficients from the state at t_{i-1} (vector loop)
             _fp_mode(nc, nclip, xh, vh, xf, vf, k1, k2, c1, c2, xbl, vbl, phase,
-                     kks, ccs, mcs, ons, fis, ds, dds, event)
+                     kks, ccs, ons, fis, ds, dds, event)
             # (2) first-contact-phase tracking at index i-1 (rare: scalar loop)
             if _fp_count(nc, event) > 0:
                 iprev = i - 1 if i > 0 else 0
@@ -722,8 +707,7 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
                     Pprev[jj] = f0
             elif mono:
                 _fp_mono(nc, h, g, nclip, rigid, xh, vh, xf, vf, xho, vho, xfo, vfo, imh, mh,
-                         imf, kf, cf, q0, q1, q2, q3, q4, ih0, ih1, ih2, ih3, ih4, kks, ccs,
-                         mcs, ons, dp, dds, redo, fout, praw)
+                         imf, kf, cf, Pe, kks, ccs, ons, dp, dds, redo, fout, praw)
                 # (3) recompute the step once with the other contact state (rare)
                 if _fp_count(nc, redo) > 0:
                     for jj in range(nc):
@@ -732,26 +716,15 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
                         on = not ons[jj]
                         kk = kks[jj]
                         cc = ccs[jj]
-                        mc = mcs[jj]
                         kon = kk if on else 0.0
                         con = cc if on else 0.0
-                        xh0 = xho[jj]; vh0 = vho[jj]; xf0 = xfo[jj]; vf0 = vfo[jj]
+                        xh0 = xh[jj]; vh0 = vh[jj]; xf0 = xf[jj]; vf0 = vf[jj]
                         d = xh0 - xf0
                         dd = vh0 - vf0
                         F0 = kon * d + con * dd
-                        if on:
-                            e = gnm * con + bnm * kon
-                            if mc == 0:
-                                q = q1[jj]; ihh = ih1[jj]
-                            elif mc == 1:
-                                q = q2[jj]; ihh = ih2[jj]
-                            elif mc == 2:
-                                q = q3[jj]; ihh = ih3[jj]
-                            else:
-                                q = q4[jj]; ihh = ih4[jj]
-                        else:
-                            e = 0.0
-                            q = q0[jj]; ihh = ih0[jj]
+                        e = gnm * con + bnm * kon
+                        q = 0.0 if rigid else 1.0 / (Pe[jj] + e)
+                        ihh = 1.0 / (mh[jj] + e - e * e * q)
                         ah0 = g - F0 * imh[jj]
                         xht = xh0 + h * vh0 + bp * ah0
                         vht = vh0 + gp * ah0
@@ -769,7 +742,12 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
                         fo = F1 if on else 0.0
                         fout[jj] = fo
                         praw[jj] = fo if rigid else kf[jj] * xf1 + cf[jj] * vf1
-                        xh[jj] = xh1; vh[jj] = vh1; xf[jj] = xf1; vf[jj] = vf1
+                        xho[jj] = xh1; vho[jj] = vh1; xfo[jj] = xf1; vfo[jj] = vf1
+                # the new state was written to the spare arrays: swap them in
+                tmp = xh; xh = xho; xho = tmp
+                tmp = vh; vh = vho; vho = tmp
+                tmp = xf; xf = xfo; xfo = tmp
+                tmp = vf; vf = vfo; vfo = tmp
             else:
                 _fp_stag(nc, h, g, nclip, rigid, xh, vh, xf, vf, imh, mh, imf, kf, cf, iP,
                          kks, ccs, ons, dp, dds, Pprev, fout, praw)

@@ -54,7 +54,9 @@ Hunt-Crossley's compression factor is frozen at the step's midpoint estimate
   force net of gravity), or 0; VIII the plate stepped by Newmark. The plate lags the child
   by one step, so the scheme is first order in dt (see the README for measured numbers).
   During the one step in which separation happens the child can feel a small tensile force
-  (step II uses the previous state); the plate never receives one under "clip".
+  (step II uses the previous state); the plate never receives one under "clip". The
+  plate's load at ``t_0`` (needed by its first Newmark step) is the contact force at the
+  initial state.
 
 Reported quantities
 -------------------

@@ -233,7 +233,9 @@ def settings(config: DiagnoseConfig, *, rate: float = 1000.0) -> dg.Settings:
                        min_shrink_pct=config.min_shrink_pct, popsize=config.popsize,
                        maxiter=config.maxiter, refine_maxiter=config.refine_maxiter,
                        seed=config.seed, max_effects=config.max_effects, rate=rate,
-                       max_shift=config.max_shift_s)
+                       max_shift=config.max_shift_s,
+                       candidates=tuple(config.candidates), jobs=config.jobs,
+                       effect_modules=tuple(config.effect_modules))
 
 
 def _check(config: DiagnoseConfig, baseline: str) -> None:
@@ -254,10 +256,12 @@ def _check(config: DiagnoseConfig, baseline: str) -> None:
     if config.fit_window_s > config.eval_window_s:
         raise ConfigError("fit_window_s must not exceed eval_window_s",
                           field="diagnose.fit_window_s")
-    for name in ("max_effects", "popsize", "maxiter", "ident_trials"):
+    for name in ("max_effects", "popsize", "maxiter", "ident_trials", "jobs"):
         if getattr(config, name) < 1:
             raise ConfigError(f"must be >= 1, got {getattr(config, name)!r}",
                               field=f"diagnose.{name}")
+    for name in config.candidates:
+        fx.get(name)  # unknown names raise ConfigError with a "did you mean"
     if config.heldout_per_test < 0:
         raise ConfigError("must be >= 0", field="diagnose.heldout_per_test")
 
@@ -277,8 +281,8 @@ def _curves(prob: dg.Problem, result: Mapping[str, Any], st: dg.Settings
     for tr in prob.ident[:1] + prob.heldout:
         pick.setdefault(tr.height, tr)
     trials = [pick[h] for h in sorted(pick)]
-    pb = dg.Simulator(base.spec, ctx, st).predict(base.x, trials)
-    pf = dg.Simulator(final.spec, ctx, st).predict(final.x, trials)
+    pb = dg.Simulator(base.spec, ctx, st).predict(base.x_model, trials)
+    pf = dg.Simulator(final.spec, ctx, st).predict(final.x_model, trials)
     return {f"{tr.height:g}": {"trial_id": tr.trial_id, "t": tr.t, "measured": tr.measured,
                                "baseline": a, "augmented": b}
             for tr, a, b in zip(trials, pb, pf)}
@@ -315,9 +319,11 @@ def run(archive_path: str | Path, /, *, config: DiagnoseConfig | None = None,
     """
     config = config or DiagnoseConfig()
     baseline = baseline or config.baseline
-    _check(config, baseline)
     fx.load_modules(config.effect_modules)
-    record_cfg = {**cfgmod.as_dict(config), "baseline": baseline,
+    _check(config, baseline)
+    # jobs is left out: the result does not depend on it
+    record_cfg = {**{k: v for k, v in cfgmod.as_dict(config).items() if k != "jobs"},
+                  "baseline": baseline,
                   "effects": fx.names()}
     with arc.open_read(archive_path) as f:
         ih = _common.hash_groups(f, inputs(f, config=config))

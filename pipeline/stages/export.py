@@ -8,6 +8,7 @@ topic                     schema                 messages
 ``/trial``                pipeline.TrialInfo     one per trial (also failed ones), at its start
 ``/plate``                pipeline.PlateSample   one per plate sample (Fx..Mz in N, N*m; COP m)
 ``/markers``              pipeline.MarkerFrame   one per motion-capture frame (m, lab frame)
+``/markers/scene``        foxglove.SceneUpdate   the same frames as spheres for the 3D panel
 ``/events``               pipeline.Event         impact (screen), A-D (peaks) per trial
 ``/model/<model>``        pipeline.ModelSample   representative trials: simulated child and
                                                  plate force of each identified model and of
@@ -28,14 +29,19 @@ impact_time_s + t_since_impact``.
 
 Where the simulated histories come from, in this order:
 
-1. stored histories in the archive: a group ``<model group>/history/<test>`` (or
-   ``/validate/<model>/<test>``) holding datasets ``t`` (s since first contact),
-   ``plate_force`` (N) and optionally ``child_force`` (N). ``<model group>`` is
-   ``/identify/<model>`` for identified models and ``/diagnose/augmented`` for the
-   diagnosis's augmented model;
+1. stored histories in the archive: a group ``<model group>/history/<test>`` or the
+   validate stage's ``/validate/per_test/<test>/models/<model>/<primary coupling>/history``
+   holding datasets ``t`` (s since first contact), ``plate_force`` (N) and optionally
+   ``child_force`` (N). ``<model group>`` is ``/identify/<model>``;
 2. the identify stage's fit ``/identify/<model>/fit`` for the identification test;
 3. otherwise, for ``/identify/<model>``, a simulation with the engine through the identify
    stage's helpers from the identified parameters (see :func:`_simulate_identified`).
+
+The diagnosis's augmented model: ``/diagnose/<baseline>/curves/<height>`` (datasets ``t``
+since impact, ``measured``, ``baseline``, ``augmented`` at the measured samples, attr
+``trial_id``) gives topics ``/model/augmented_<baseline>`` (plate force of the augmented
+model) and ``/residual/augmented_<baseline>`` (its measured - augmented), logged on the
+named trial's time base.
 
 The residual is the measured vertical force, tared by its mean over the 100 ms before the
 impact (the model force is tared too, see :func:`tare`), minus the simulated plate force
@@ -47,6 +53,7 @@ the MCAP file's ``pipeline`` metadata record, and a rerun with both unchanged is
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Any, Mapping
@@ -63,7 +70,7 @@ from ._common import hash_groups
 
 STAGE = "export"
 #: Bump when the channel layout changes, so existing files are rewritten.
-EXPORT_FORMAT = "1"
+EXPORT_FORMAT = "2"
 PLATE_FIELDS = ("Fx", "Fy", "Fz", "Mx", "My", "Mz", "COPx", "COPy")
 
 
@@ -106,8 +113,9 @@ def stored_history(f: h5py.File, /, *, model_group: str, model: str, test: str
     ``t`` is in s since the measured impact instant (identify's fitted time offset, if
     any, removed).
     """
+    primary = str(f["validate"].attrs.get("primary_coupling", "")) if "validate" in f else ""
     for path in (f"{model_group}/history/{test}", f"{model_group}/histories/{test}",
-                 f"/validate/{model}/{test}"):
+                 f"/validate/per_test/{test}/models/{model}/{primary}/history"):
         h = _history(_group(f, path))
         if h is not None:
             return h
@@ -211,11 +219,45 @@ def _trial_context(f: h5py.File) -> tuple[dict[str, str], dict[str, Any]]:
 
 
 def _model_sources(f: h5py.File) -> list[tuple[str, str]]:
-    """``[(model name, archive group)]``: identified models, then the augmented one."""
-    out = [(m, f"/identify/{m}") for m in sorted(f["identify"])] if "identify" in f else []
-    if _group(f, "/diagnose/augmented") is not None:
-        out.append(("augmented", "/diagnose/augmented"))
+    """``[(model name, archive group)]`` of the identified models."""
+    return [(m, f"/identify/{m}") for m in sorted(f["identify"])] if "identify" in f else []
+
+
+def augmented_curves(f: h5py.File, /) -> dict[str, list[dict[str, Any]]]:
+    """``{trial_id: [{model, t, measured, augmented, baseline}]}`` from the diagnosis."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for baseline in (f["diagnose"] if "diagnose" in f else []):
+        curves = _group(f, f"/diagnose/{baseline}/curves")
+        for _h, c in (curves.items() if curves is not None else []):
+            if not {"t", "measured", "augmented"} <= set(c):
+                continue
+            out.setdefault(str(c.attrs.get("trial_id", "")), []).append(
+                {"model": f"augmented_{baseline}", **{k: np.asarray(c[k][()], float)
+                                                      for k in c}})
     return out
+
+
+def _write_augmented(log: mcaplog.McapLog, trial: Any, origin: float, test: str,
+                     impact: float | None, curves: list[dict[str, Any]]) -> set[str]:
+    if impact is None:
+        return set()
+    written = set()
+    for c in curves:
+        model = c["model"]
+        topic, rtopic = f"/model/{model}", f"/residual/{model}"
+        log.channel(topic, schema="pipeline.ModelSample")
+        log.channel(rtopic, schema="pipeline.Residual")
+        for ts, aug, meas in zip(c["t"], c["augmented"], c["measured"]):
+            t_ns = mcaplog.seconds_to_ns(origin + impact + ts)
+            log.write(topic, log_time_ns=t_ns, message={
+                "trial_id": trial.trial_id, "test": test, "model": model,
+                "t_since_impact": float(ts), "plate_force": float(aug), "child_force": None})
+            log.write(rtopic, log_time_ns=t_ns, message={
+                "trial_id": trial.trial_id, "test": test, "model": model,
+                "t_since_impact": float(ts), "measured": float(meas),
+                "simulated": float(aug), "residual": float(meas - aug)})
+        written.add(model)
+    return written
 
 
 def run(archive_path: str | Path, /, *, out: str | Path, config: ExportConfig | None = None,
@@ -263,6 +305,7 @@ def _write(f: h5py.File, out: Path, config: ExportConfig, input_hash: str) -> di
     bases = time_bases(f, gap_s=config.trial_gap_s)
     rep_of, tests = _trial_context(f)
     models = _model_sources(f)
+    augmented = augmented_curves(f)
     ns = mcaplog.seconds_to_ns
     exported_models: set[str] = set()
     with mcaplog.open_log(out, compression=config.compression) as log:
@@ -276,6 +319,7 @@ def _write(f: h5py.File, out: Path, config: ExportConfig, input_hash: str) -> di
         log.channel("/plate", schema="pipeline.PlateSample")
         if config.markers:
             log.channel("/markers", schema="pipeline.MarkerFrame")
+            log.channel("/markers/scene", schema="foxglove.SceneUpdate")
         log.channel("/events", schema="pipeline.Event")
         for tid in arc.trial_ids(f, status=None):
             g = f["trials"][tid]
@@ -301,6 +345,10 @@ def _write(f: h5py.File, out: Path, config: ExportConfig, input_hash: str) -> di
                 exported_models |= _write_models(f, log, trial, origin, rep_of[tid],
                                                  tests[rep_of[tid]], screen, row, models,
                                                  config)
+            if tid in augmented:
+                exported_models |= _write_augmented(log, trial, origin, str(row.get("test", "")),
+                                                    _float(screen.get("impact_time_s")),
+                                                    augmented[tid])
         counts = dict(log.counts)
     return {"out": str(out), "input_hash": input_hash, "trials": len(bases),
             "messages": counts, "models": sorted(exported_models),
@@ -309,8 +357,7 @@ def _write(f: h5py.File, out: Path, config: ExportConfig, input_hash: str) -> di
 
 
 def json_attr(g: h5py.Group, name: str) -> dict[str, Any]:
-    import json
-
+    """A JSON attribute of ``g`` as a dict ({} if absent)."""
     return json.loads(g.attrs[name]) if name in g.attrs else {}
 
 
@@ -333,6 +380,32 @@ def _write_plate(log: mcaplog.McapLog, trial: Any, origin: float, test: str) -> 
         log.write("/plate", log_time_ns=mcaplog.seconds_to_ns(origin + t[i]), message=msg)
 
 
+#: Sphere colours of the 3D view: head, shoulders, pelvis, hands, feet (RGBA 0-1).
+_MARKER_COLOURS = {"FHD": (0.9, 0.2, 0.2), "SHO": (0.2, 0.5, 0.9), "ASI": (0.2, 0.7, 0.3),
+                   "FIN": (0.9, 0.6, 0.1), "TOE": (0.6, 0.3, 0.8)}
+MARKER_DIAMETER_M = 0.014
+
+
+def _scene(trial_id: str, t_ns: int, markers: Mapping[str, Any]) -> dict[str, Any]:
+    """A foxglove.SceneUpdate with one sphere per visible marker (frame 'lab', m)."""
+    spheres = []
+    for name, p in markers.items():
+        if p is None:
+            continue
+        r, g, b = _MARKER_COLOURS.get(name[-3:], (0.5, 0.5, 0.5))
+        spheres.append({"pose": {"position": p, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0,
+                                                               "w": 1.0}},
+                        "size": {"x": MARKER_DIAMETER_M, "y": MARKER_DIAMETER_M,
+                                 "z": MARKER_DIAMETER_M},
+                        "color": {"r": r, "g": g, "b": b, "a": 1.0}})
+    entity = {"timestamp": mcaplog.stamp(t_ns), "frame_id": "lab", "id": "dummy",
+              "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
+              "metadata": [{"key": "trial_id", "value": trial_id}], "arrows": [], "cubes": [],
+              "spheres": spheres, "cylinders": [], "lines": [], "triangles": [], "texts": [],
+              "models": []}
+    return {"deletions": [], "entities": [entity]}
+
+
 def _write_markers(log: mcaplog.McapLog, trial: Any, origin: float) -> None:
     t = trial.markers.time
     data = {k: np.asarray(v, float) for k, v in trial.markers.data.items()}
@@ -342,8 +415,11 @@ def _write_markers(log: mcaplog.McapLog, trial: Any, origin: float) -> None:
             p = arr[i]
             markers[k] = (None if not np.all(np.isfinite(p))
                           else {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])})
-        log.write("/markers", log_time_ns=mcaplog.seconds_to_ns(origin + t[i]),
+        t_ns = mcaplog.seconds_to_ns(origin + t[i])
+        log.write("/markers", log_time_ns=t_ns,
                   message={"trial_id": trial.trial_id, "t": float(t[i]), "markers": markers})
+        log.write("/markers/scene", log_time_ns=t_ns,
+                  message=_scene(trial.trial_id, t_ns, markers))
 
 
 def _write_events(log: mcaplog.McapLog, tid: str, origin: float, screen: Mapping[str, Any],

@@ -216,6 +216,7 @@ class MeasuredTrial:
     sample_times: np.ndarray
     measured: np.ndarray
     tare: float
+    noise_sd: float = float("nan")
 
 
 def _json_attr(g: Any, name: str, default: Any = None) -> Any:
@@ -293,7 +294,9 @@ def measured_trial(f: Any, trial_id: str, /, *, impact_time: float, window: floa
                                             baseline=baseline, guard=guard)
     except ModelError as exc:
         raise ArchiveError(exc.detail, file=f.filename, trial=trial_id, field="Fz") from None
-    return MeasuredTrial(trial_id, float(impact_time), h, st, meas, tare)
+    noise = ident.baseline_noise(tr.plate.time, tr.plate["Fz"], impact_time=impact_time,
+                                 baseline=baseline, guard=guard)
+    return MeasuredTrial(trial_id, float(impact_time), h, st, meas, tare, noise)
 
 
 def _impact_time(f: Any, trial_id: str) -> float:
@@ -587,6 +590,12 @@ def identify_problem(problem: Problem, /, *, config: IdentifyConfig, model: str,
     out["cost"] = chosen.cost
     out["time_offset_s"] = chosen.offset if c.fit_time_offset else 0.0
     out["time_offset_fitted"] = bool(c.fit_time_offset)
+    # Evidence for model adequacy: residual per sample against the pre-impact noise, and
+    # parameters (or the fitted shift) pinned at a search bound.
+    out["rms_residual_n"] = math.sqrt(chosen.cost / max(len(rep.sample_times), 1))
+    out["noise_sd_n"] = rep.noise_sd
+    out["at_bounds"] = ident.at_bounds(space, chosen.x)
+    out["offset_at_bound"] = bool(abs(shifted.offset) > 0.995 * c.time_offset_bound_s)
     out["refine"] = {"n_evaluations": plain.n_evaluations, "success": plain.success,
                      "start_cost": float(cost(space.to_kernel(x_start[None, :]))[0])}
     out["offset_study"] = {
@@ -727,6 +736,8 @@ def summary(archive_path: str | Path, /, *, model: str = "linear") -> dict[str, 
         "time_offset_fitted": bool(r["time_offset_fitted"]),
         "time_offset_s": r["time_offset_s"], "offset_study": r["offset_study"],
         "x_max_m": r["x_max"], "v_max_m_s": r["v_max"], "seconds": r["seconds"],
+        "rms_residual_n": r["rms_residual_n"], "noise_sd_n": r["noise_sd_n"],
+        "at_bounds": list(r["at_bounds"]), "offset_at_bound": bool(r["offset_at_bound"]),
         "scheduler": r.get("scheduler")}
     if "grid" in r:
         out["grid"] = {"n_evaluations": int(r["grid"]["n_evaluations"]),

@@ -151,6 +151,34 @@ class Figures:
                 f"<figcaption>{esc(caption)}</figcaption></figure>")
 
 
+def stage_figures(figs: "Figures", stage: str, draw: Callable[[Any], Any],
+                  captions: Mapping[str, str]) -> str | None:
+    """Embed the PNGs a stage's own figure function writes (None if it is unavailable).
+
+    ``draw(module)`` calls the function; the PNGs written into the report folder whose
+    names are keys of ``captions`` are embedded in that order (others after them).
+    """
+    name = f"pipeline.stages.{stage}"
+    if importlib.util.find_spec(name) is None:
+        return None
+    try:
+        res = draw(importlib.import_module(name))
+    except Exception:  # noqa: BLE001 - no results for the figure: the caller falls back
+        return None
+    if isinstance(res, Mapping):
+        res = res.get("files", [])
+    paths = [Path(p) for p in res or []]
+    paths.sort(key=lambda p: (list(captions).index(p.name) if p.name in captions else 99,
+                              p.name))
+    parts = []
+    for p in paths:
+        if p.suffix == ".png" and p.exists():
+            figs.files.append(str(p.relative_to(figs.out)) if p.is_relative_to(figs.out)
+                              else str(p))
+            parts.append(figs.embed(p.read_bytes(), captions.get(p.name, p.stem)))
+    return "".join(parts) if parts else None
+
+
 # --------------------------------------------------------------------------- archive facts
 def _attrs(g: Any) -> dict[str, Any]:
     return arc.read_dict(g) if isinstance(g, h5py.Group) else {}
@@ -239,8 +267,13 @@ def _section_status(records: Mapping[str, Any], floors_path: Path | None) -> str
                              v.get("completed_utc"), "version": v.get("version")})
         else:
             rows.append({"stage": st, "status": "not run"})
-    fl = "done" if floors_path is not None and floors_path.exists() else "not run"
-    rows.append({"stage": "floors", "status": fl})
+    rec = None
+    if floors_path is not None and floors_path.exists() and h5py.is_hdf5(floors_path):
+        with h5py.File(floors_path, "r") as g:
+            rec = arc.stage_record(g, "floors")
+    rows.append({"stage": "floors", "status": "done" if rec else "not run",
+                 "completed (UTC)": (rec or {}).get("completed_utc"),
+                 "version": (rec or {}).get("version")})
     return "<h2>Pipeline status</h2>" + table(rows)
 
 
@@ -312,6 +345,23 @@ def _section_peaks(f: h5py.File, figs: Figures, rows: list[dict[str, Any]]) -> s
     tid = _pick_trial(f, rows)
     if tid is None:
         return "".join(out) + not_run("peaks")
+    owned = stage_figures(figs, "figures", lambda m: [p for p in m.run(
+        f.filename, out=figs.out)["files"] if Path(p).name.startswith("fig1")],
+        {"fig1_impact_phases.png": "Fig. 1: one trial's sampled vertical force with the "
+         "impact phases A (contact), B (maximum deformation), C (secondary peak), D (plate "
+         "into tension), the fitted polynomial and the pulse model."})
+    if owned:
+        out.append(owned)
+    else:
+        out.append(_own_fig1(f, figs, tid))
+    out.append("<h3>Table 1: peak impact force per drop height</h3>")
+    out.append(table(table1(rows)))
+    return "".join(out)
+
+
+def _own_fig1(f: h5py.File, figs: "Figures", tid: str) -> str:
+    """Fig. 1 drawn here (when the figures module is not available)."""
+    out = []
     tr = arc.read_trial(f, tid)
     p = _attrs(f["trials"][tid]["peaks"])
     t_a = float(p["t_A"])
@@ -342,8 +392,6 @@ def _section_peaks(f: h5py.File, figs: Figures, rows: list[dict[str, Any]]) -> s
     ax.legend(fontsize=8)
     out.append(figs.html(fig, "fig1", f"Fig. 1: trial {tid}, impact phases A (contact), B "
                          "(maximum deformation), C (secondary peak), D (plate into tension)."))
-    out.append("<h3>Table 1: peak impact force per drop height</h3>")
-    out.append(table(table1(rows)))
     return "".join(out)
 
 
@@ -353,6 +401,11 @@ def _section_represent(f: h5py.File, figs: Figures) -> str:
         if "tests" in f else []
     if not tests:
         return "".join(out) + not_run("represent")
+    owned = stage_figures(figs, "figures", lambda m: [p for p in m.run(
+        f.filename, out=figs.out)["files"] if Path(p).name.startswith("fig2")],
+        {"fig2_envelopes.png": "Fig. 2: envelope and mean of the accepted trials per drop "
+         "height, aligned at their impact instants, with the representative trial (least "
+         "squared error to the mean)."})
     plt = figs.plt
     fig, axes = plt.subplots(1, len(tests), figsize=(3.2 * len(tests) + 1, 3.2), squeeze=False)
     rows = []
@@ -376,9 +429,13 @@ def _section_represent(f: h5py.File, figs: Figures) -> str:
                      "rss to mean (representative)": dist.get(rep)})
     axes[0][0].set_ylabel("vertical plate force (N)")
     axes[0][0].legend(fontsize=7)
-    out.append(figs.html(fig, "fig2", "Fig. 2: envelope and mean of the accepted trials per "
-                         "drop height, aligned at their impact instants, with the representative "
-                         "trial (least squared error to the mean)."))
+    if owned:
+        plt.close(fig)
+        out.append(owned)
+    else:
+        out.append(figs.html(fig, "fig2", "Fig. 2: envelope and mean of the accepted trials "
+                             "per drop height, aligned at their impact instants, with the "
+                             "representative trial (least squared error to the mean)."))
     out.append(table(rows))
     return "".join(out)
 
@@ -464,6 +521,21 @@ def _section_validate(archive_path: Path, f: h5py.File, figs: Figures,
     out = ["<h2>Validation on the other drop heights (paper Figs. 5-8)</h2>"]
     if "identify" not in f:
         return "".join(out) + not_run("validate", "needs identify")
+    s = _stage_summary("validate", archive_path) if "validate" in f else None
+    owned = None if s is None else stage_figures(
+        figs, "validate", lambda m: m.figures(archive_path, out_dir=figs.out), {
+            "fig5_time_histories.png": "Fig. 5: measured and simulated plate force (linear "
+            "and bilinear models with the identified parameters).",
+            "fig6_peaks.png": "Fig. 6: peak forces per drop height: measured, total (plate) "
+            "and child forces of the models.",
+            "fig7_interaction.png": "Fig. 7: child force with and without the plate's "
+            "dynamics (interactive vs non-interactive model).",
+            "fig8_displacements.png": "Fig. 8: displacements of the child and plate DOFs."})
+    if owned:
+        return "".join(out) + owned + "<h3>Validation errors (validate stage)</h3>" + \
+            kv_table(s)
+    out.append(not_run("validate") + "<p>Below: the identified models simulated here on "
+               "every drop height, as a preview.</p>")
     tests = [t for t in sorted(f["tests"]) if "represent" in f["tests"][t]] \
         if "tests" in f else []
     plt = figs.plt
@@ -515,48 +587,46 @@ def _section_validate(archive_path: Path, f: h5py.File, figs: Figures,
         out.append(figs.html(fig, "fig6", "Fig. 6: peak forces per drop height, measured and "
                              "simulated (plate = total force, child = between the DOFs)."))
         out.append(table(prow))
-    s = _stage_summary("validate", archive_path)
-    if s is None:
-        out.append(not_run("validate"))
-    else:
-        out.append("<h3>Validation errors (validate stage)</h3>" + kv_table(s))
-        out.append(_stored_figures(f, "validate", figs))
     return "".join(out)
-
-
-def _stored_figures(f: h5py.File, stage: str, figs: Figures) -> str:
-    """PNG figures a stage lists in its group (attr ``figures__json``: paths), embedded."""
-    g = f.get(stage)
-    paths = json.loads(g.attrs["figures__json"]) if isinstance(g, h5py.Group) and \
-        "figures__json" in g.attrs else []
-    parts = []
-    for p in paths:
-        path = Path(p) if Path(p).is_absolute() else Path(f.filename).parent / p
-        if path.exists():
-            parts.append(figs.embed(path.read_bytes(), f"{stage}: {path.name}"))
-    return "".join(parts)
 
 
 def _section_diagnose(archive_path: Path, f: h5py.File, figs: Figures) -> str:
     out = ["<h2>Sim-to-real gap diagnosis</h2>"]
-    if "diagnose" not in f:
+    baselines = sorted(f["diagnose"]) if "diagnose" in f else []
+    if not baselines:
         return "".join(out) + not_run("diagnose")
-    s = _stage_summary("diagnose", archive_path) or _attrs(f["diagnose"])
-    verdict = s.get("verdict") or {}
-    effects = verdict.get("effects") or []
-    out.append("<p><strong>Verdict</strong> (baseline " + esc(s.get("baseline", "?")) + "): "
-               + (esc(" then ".join(map(str, effects))) if effects else
-                  "no named effect explains the gap")
-               + f"; remaining gap {esc(fmt(verdict.get('remaining_gap')))}.</p>")
-    if s.get("gap"):
-        out.append("<h3>Gap</h3>" + kv_table(s["gap"]))
-    if s.get("located"):
-        out.append("<h3>Where the gap lies</h3>" + kv_table(s["located"]))
-    if s.get("ranking"):
-        out.append("<h3>Ranking of the candidate effects (held-out data)</h3>")
-        out.append(table(list(s["ranking"]), columns=["effect", "gap_before", "gap_after",
-                                                      "shrink_pct", "params"]))
-    out.append(_stored_figures(f, "diagnose", figs))
+    for b in baselines:
+        s = _stage_summary("diagnose", archive_path, baseline=b)
+        if s is None:
+            g = f["diagnose"][b]
+            s = json.loads(g.attrs["summary__json"]) if "summary__json" in g.attrs else {}
+        verdict = s.get("verdict") or {}
+        effects = verdict.get("effects") or []
+        out.append(f"<h3>Against the {esc(b)} baseline</h3><p><strong>Verdict</strong>: "
+                   + (esc(" then ".join(map(str, effects))) if effects else
+                      "no named effect explains the gap")
+                   + f"; remaining gap {esc(fmt(verdict.get('remaining_gap')))} N.</p>")
+        try:
+            from . import diagnose
+
+            out.append(f"<pre>{esc(diagnose.format_verdict(s))}</pre>")
+        except Exception:  # noqa: BLE001 - the tables below say the same
+            pass
+        if s.get("gap"):
+            out.append("<h4>Gap</h4>" + kv_table(s["gap"]))
+        if s.get("ranking"):
+            out.append("<h4>Ranking of the candidate effects (held-out data)</h4>")
+            out.append(table(list(s["ranking"]), columns=["effect", "status", "gap_before",
+                                                          "gap_after", "shrink_pct",
+                                                          "effect_params"]))
+        owned = stage_figures(figs, "diagnose", lambda m, b=b: m.write_report(
+            archive_path, figs.out, baseline=b), {
+            f"diagnose_{b}_curves.png": "Measured vs baseline vs augmented model per height.",
+            f"diagnose_{b}_residual_map.png": "Share of the residual energy per impact phase "
+            "within each drop height.",
+            f"diagnose_{b}_ranking.png": "Held-out gap shrink per candidate effect."})
+        if owned:
+            out.append(owned)
     return "".join(out)
 
 
@@ -583,8 +653,8 @@ def _section_provenance(f: h5py.File, records: Mapping[str, Any]) -> str:
     prov = json.loads(f["session"].attrs["provenance"]) if "session" in f and \
         "provenance" in f["session"].attrs else {}
     rows = [{"stage": k, "config": v.get("config"), "input_hash": str(v.get("input_hash"))[:16],
-             "version": v.get("version"), "completed_utc": v.get("completed_utc")}
-            for k, v in records.items()]
+             "version": v.get("version"), "git_commit": str(v.get("git_commit") or "-")[:12],
+             "completed_utc": v.get("completed_utc")} for k, v in records.items()]
     return ("<h2>Provenance</h2><p>Ingest:</p>" + kv_table(prov)
             + f"<p>Report written by pipeline {esc(__version__)} (git "
             f"{esc(arc.git_commit() or 'unknown')}).</p>" + table(rows))

@@ -188,21 +188,25 @@ def available(name: str, /) -> bool:
     return importlib.util.find_spec(spec(name).module) is not None
 
 
-def select(*, from_stage: str | None = None, only: str | None = None) -> list[StageSpec]:
-    """The stages to run: all, from ``from_stage`` on, or just ``only``.
+def select(*, from_stage: str | None = None, to_stage: str | None = None,
+           only: str | None = None) -> list[StageSpec]:
+    """The stages to run: all, from ``from_stage`` on, up to ``to_stage``, or just ``only``.
 
     Raises
     ------
     ConfigError
-        If a name is unknown or both options are given.
+        If a name is unknown, ``only`` is combined with another option, or ``to_stage``
+        comes before ``from_stage``.
     """
-    if from_stage and only:
-        raise ConfigError("give either --from or --only, not both", field="stage")
+    if only and (from_stage or to_stage):
+        raise ConfigError("give either --only or --from/--to, not both", field="stage")
     if only:
         return [spec(only)]
-    if from_stage:
-        return list(STAGES[STAGES.index(spec(from_stage)):])
-    return list(STAGES)
+    lo = STAGES.index(spec(from_stage)) if from_stage else 0
+    hi = STAGES.index(spec(to_stage)) + 1 if to_stage else len(STAGES)
+    if hi <= lo:
+        raise ConfigError(f"--to {to_stage} comes before --from {from_stage}", field="stage")
+    return list(STAGES[lo:hi])
 
 
 def _records(path: Path) -> dict[str, str]:
@@ -210,13 +214,9 @@ def _records(path: Path) -> dict[str, str]:
     if not path.exists() or not h5py.is_hdf5(path):
         return {}
     with h5py.File(path, "r") as f:
-        if "stages" not in f:
-            return {}
-        out = {}
-        f["stages"].visititems(lambda n, o: out.__setitem__(
-            n, f"{o.attrs.get('completed_utc', '')}|{o.attrs.get('input_hash', '')}")
-            if isinstance(o, h5py.Group) and "input_hash" in o.attrs else None)
-        return out
+        stages = f["stages"] if "stages" in f else {}
+        return {name: f"{g.attrs.get('completed_utc', '')}|{g.attrs.get('input_hash', '')}"
+                for name, g in stages.items()}
 
 
 def _target_path(ctx: Context, s: StageSpec) -> Path:
@@ -276,7 +276,7 @@ def failed_trials(archive_path: str | Path, /) -> list[dict[str, str]]:
 
 
 def run(session: str | Path, /, *, out: str | Path, config: cfgmod.Config | None = None,
-        from_stage: str | None = None, only: str | None = None,
+        from_stage: str | None = None, to_stage: str | None = None, only: str | None = None,
         force: bool = False) -> dict[str, Any]:
     """Run the pipeline on ``session`` into the folder ``out``.
 
@@ -288,15 +288,16 @@ def run(session: str | Path, /, *, out: str | Path, config: cfgmod.Config | None
         Output folder (created); see the module docstring for its layout.
     config : Config, optional
         All stage sections (defaults if None).
-    from_stage, only : str, optional
-        Run from this stage on, or only this stage.
+    from_stage, to_stage, only : str, optional
+        Run from this stage on, up to this stage (inclusive), or only this stage.
     force : bool
         Rerun the selected stages even if they are current.
 
     Returns
     -------
     dict
-        ``session``, ``out``, ``ok`` (no stage failed), ``stages`` (one entry per
+        ``session``, ``out``, ``ok`` (no stage failed), ``complete`` (every selected
+        stage ran or was current: none missing), ``stages`` (one entry per
         selected stage: ``stage``, ``status``, ``seconds``, ``summary`` or ``reason``),
         ``failed_trials`` (id and reason of every trial that failed at ingest).
 
@@ -305,9 +306,11 @@ def run(session: str | Path, /, *, out: str | Path, config: cfgmod.Config | None
     ConfigError
         On an unknown stage name.
     """
-    selected = select(from_stage=from_stage, only=only)
+    selected = select(from_stage=from_stage, to_stage=to_stage, only=only)
     ctx = Context(Path(session), Path(out), config or cfgmod.Config(), force)
     ctx.out.mkdir(parents=True, exist_ok=True)
+    # leftovers of a killed earlier run (their targets are intact); live writers' are kept
+    stale = arc.remove_stale_temporaries(ctx.out)
     status: dict[str, str] = {}
     entries = []
     for s in selected:
@@ -336,7 +339,9 @@ def run(session: str | Path, /, *, out: str | Path, config: cfgmod.Config | None
         entries.append(entry)
     return {"session": str(ctx.session), "out": str(ctx.out),
             "ok": all(e["status"] not in ("failed", "not run") for e in entries),
-            "stages": entries, "failed_trials": failed_trials(ctx.archive)}
+            "complete": all(e["status"] in ("ran", "current") for e in entries),
+            "stages": entries, "failed_trials": failed_trials(ctx.archive),
+            "removed_temporaries": stale}
 
 
 def _brief(summary: Any) -> str:
@@ -354,6 +359,21 @@ def _brief(summary: Any) -> str:
     return ", ".join(facts)
 
 
+def _verdict_table(summary: Any) -> str:
+    """The diagnosis verdict as the diagnose stage prints it (a one-liner as fallback)."""
+    try:
+        from .diagnose import format_verdict
+
+        return "\n".join(("    " + line) if line else "" for line in
+                         format_verdict(summary).splitlines())
+    except Exception:  # noqa: BLE001 - another summary layout: say the essentials
+        verdict = summary.get("verdict", {}) if isinstance(summary, Mapping) else {}
+        effects = verdict.get("effects") or []
+        return ("    verdict: " + (" -> ".join(map(str, effects)) if effects
+                                   else "no named effect explains the gap")
+                + f"; remaining gap {verdict.get('remaining_gap')}")
+
+
 def text(result: Mapping[str, Any]) -> str:
     """The short human summary ``pipeline run`` prints."""
     lines = [f"session {result['session']} -> {result['out']}"]
@@ -365,17 +385,22 @@ def text(result: Mapping[str, Any]) -> str:
             detail = (_brief(summ) if not all(isinstance(v, Mapping) for v in summ.values())
                       else "; ".join(f"{k}: {_brief(v)}" for k, v in summ.items()))
         lines.append(f"  {e['stage']:<10} {e['status']:<14}{secs}  {detail}".rstrip())
-        verdict = e.get("summary", {}).get("verdict") if isinstance(e.get("summary"),
-                                                                    Mapping) else None
-        if e["stage"] == "diagnose" and isinstance(verdict, Mapping):
-            effects = verdict.get("effects") or []
-            lines.append("    verdict: " + (" -> ".join(map(str, effects)) if effects
-                                           else "no named effect explains the gap")
-                         + f"; remaining gap {verdict.get('remaining_gap')}")
+        if e["stage"] == "diagnose" and isinstance(e.get("summary"), Mapping):
+            summ = e["summary"]  # one baseline's summary, or {label: summary}
+            for one in ([summ] if "verdict" in summ else
+                        [v for v in summ.values() if isinstance(v, Mapping)]):
+                lines.append(_verdict_table(one))
     if result["failed_trials"]:
         lines.append(f"  {len(result['failed_trials'])} trial(s) failed at ingest:")
         lines += [f"    {t['trial_id']}: {t['reason']}" for t in result["failed_trials"]]
-    lines.append("ok" if result["ok"] else "FAILED (see the stages above)")
+    missing = [e["stage"] for e in result["stages"] if e["status"] in ("not available",
+                                                                       "blocked")]
+    if not result["ok"]:
+        lines.append("FAILED (see the stages above)")
+    elif missing:
+        lines.append(f"ok, but incomplete: {', '.join(missing)} not available yet")
+    else:
+        lines.append("ok")
     return "\n".join(lines)
 
 

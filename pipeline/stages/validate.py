@@ -473,6 +473,11 @@ def figures(archive_path: str | Path, /, *, out_dir: str | Path,
 
 
 # --------------------------------------------------------------------------- reproduction report
+def _signed_range(v: Mapping[str, Any], m: str, key: str) -> list[float]:
+    xs = [float(v["per_test"][t]["models"][m][v["primary_coupling"]][key]) for t in v["tests"]]
+    return [min(xs), max(xs)]
+
+
 def _fmt(x: Any, nd: int = 1) -> str:
     try:
         x = float(x)
@@ -482,7 +487,8 @@ def _fmt(x: Any, nd: int = 1) -> str:
 
 
 def _rng(r: Any, nd: int = 1) -> str:
-    return f"{_fmt(r[0], nd)}–{_fmt(r[1], nd)}"
+    sep = " to " if any(np.isfinite(x) and x < 0 for x in map(float, r)) else "–"
+    return f"{_fmt(r[0], nd)}{sep}{_fmt(r[1], nd)}"
 
 
 def reproduction(archive_path: str | Path, /) -> str:
@@ -549,6 +555,28 @@ def reproduction(archive_path: str | Path, /) -> str:
                      f"{', '.join(_fmt(c, 2) for c in cs)} N² (relative spread "
                      f"{_fmt(100 * gl['cost_spread_rel'], 2)} %), largest parameter "
                      f"disagreement {_fmt(100 * gl['max_param_spread_scaled'])} % of its range.")
+            best_c = min(cs)
+            near = [x["x"] for x in gl["restarts"] if x["cost"] <= best_c * 1.02]
+            spans = {n: (min(x[n] for x in near), max(x[n] for x in near)) for n in r["names"]}
+            wide = [n for n in r["names"] if spans[n][1] - spans[n][0] >
+                    0.1 * max(abs(spans[n][1]), 1e-12)]
+            if len(near) >= 2:
+                L.append("  Parameter ranges over the restarts within 2 % of the best cost: "
+                         + ", ".join(f"{n} {_fmt(spans[n][0], 3)}–{_fmt(spans[n][1], 3)}"
+                                     for n in r["names"]) + ".")
+            if len(near) >= 2 and wide:
+                L.append(f"  {len(near)} of {len(cs)} restarts end within 2 % of the best cost "
+                         f"with different {', '.join(wide)} (> 10 % apart): the optimum's "
+                         "*cost* is well established, "
+                         "its *location* lies in a flat valley (parameters trade off). The "
+                         "repetitions are seeded with the representative's optimum, so their "
+                         "spread measures the data's variation around it, not this ambiguity.")
+            elif len(near) >= 2:
+                L.append(f"  {len(near)} of {len(cs)} restarts agree within 2 % in cost and "
+                         "10 % in every parameter: good evidence of a global optimum.")
+            else:
+                L.append("  No other restart comes within 2 % of the best cost: the global "
+                         "optimum is not confirmed; raise bilinear_restarts/maxiter.")
     L.append("")
     # Peak errors
     L.append(f"## Peak total (plate) force errors per height (Fig. 6), {prim} coupling\n")
@@ -590,6 +618,10 @@ def reproduction(archive_path: str | Path, /) -> str:
     L.append(f"\nPaper: {PAPER['interaction_pct'][0]:g}–{PAPER['interaction_pct'][1]:g} %. "
              "This session: " + "; ".join(f"{m} {_rng(v['ranges'][m]['interaction_pct'], 2)} %"
                                           for m in v["models"]) + ".\n")
+    L.append("Child force against the plate (total) force (Fig. 6): the peak child force is "
+             + "; ".join(f"{m} {_rng(_signed_range(v, m, 'child_to_plate_pct'))} %"
+                         for m in list(v["models"]) + ["paper_linear", "paper_bilinear"])
+             + " relative to the peak plate force (paper: 'considerably different').\n")
     L.append("Evidence for the size of the interaction (Fig. 8): the plate DOF's peak "
              "displacement is " + "; ".join(
                  f"{m} {_rng(v['ranges'][m]['plate_to_child_displacement_pct'], 2)} %"
@@ -627,14 +659,55 @@ def reproduction(archive_path: str | Path, /) -> str:
         L.append(f"| {m} | {_rng(rr['coupling_diff_peak_plate_pct'], 3)} | "
                  f"{_rng(rr['coupling_diff_peak_child_pct'], 3)} |")
     L.append("")
+    # Adequacy of the fits
+    L.append("## How well the identified models fit at all\n")
+    L.append("| model | RSS eq. 7 (N²) | RMS residual per sample (N) | pre-impact noise sd (N) | "
+             "parameters at a search bound | fitted impact shift (µs) |")
+    L.append("|---|---|---|---|---|---|")
+    for m in v["models"]:
+        r = ids[m]
+        ab = ", ".join(r["at_bounds"]) or "none"
+        off = r["offset_study"]
+        L.append(f"| {m} | {_fmt(r['cost'], 1)} | {_fmt(r['rms_residual_n'], 2)} | "
+                 f"{_fmt(r['noise_sd_n'], 3)} | {ab} | {_fmt(1e6 * off['offset_s'], 1)}"
+                 + (" (at its bound)" if r["offset_at_bound"] else "") + " |")
+    L.append("")
+    worst = max(ids[m]["rms_residual_n"] / ids[m]["noise_sd_n"] for m in v["models"])
+    if worst > 10:
+        L.append(f"The residual is up to {_fmt(worst, 0)} times the measurement noise: the "
+                 "misfit is structural (the model cannot represent the measured curve), not "
+                 "noise. Parameters pinned at a search bound point the same way: they "
+                 "compensate for something the model lacks (for instance plate parameters "
+                 "that differ from the datasheet values used here, or a body that is not an "
+                 "SDOF), which `pipeline diagnose` is built to locate.\n")
+    else:
+        L.append("The residuals are within an order of magnitude of the measurement noise.\n")
     # Explanations (conditional on the stored evidence)
     L.append("## Where the numbers disagree, and what the evidence says\n")
+    pl = [abs(_pct(v["per_test"][t]["models"]["paper_linear"][prim]["peak_plate"],
+                   PAPER["table1_n"][t])) for t in tests if t in PAPER["table1_n"]]
+    pb = [abs(_pct(v["per_test"][t]["models"]["paper_bilinear"][prim]["peak_plate"],
+                   PAPER["table1_n"][t])) for t in tests if t in PAPER["table1_n"]]
+    if pl:
+        L.append(f"- **the paper's own parameters against the paper's own Table 1**: this engine "
+                 f"gives peak plate forces {_fmt(min(pl))}–{_fmt(max(pl))} % (linear) and "
+                 f"{_fmt(min(pb))}–{_fmt(max(pb))} % (bilinear) away from Table 1, against the "
+                 "paper's stated 5–13 % and 2–10 %. The coupling scheme cannot account for "
+                 "the difference (table above); the paper does not give its time step or say "
+                 "whether its plotted 'total force' is sampled, and its bilinear x_max/v_max "
+                 "definition is reconstructed here (peak relative displacement/velocity of "
+                 "the linear model in contact), so these are the unverifiable links.")
     for m in v["models"]:
         rr = v["ranges"][m]
+        gap = max(abs(abs(v["per_test"][t]["models"][m][prim]["peak_err_pct"]) -
+                      abs(v["per_test"][t]["models"][m][prim]["peak_err_sampled_pct"]))
+                  for t in tests)
         L.append(f"- **{m} peak errors** {_rng(rr['abs_peak_err_pct'])} % against the polynomial "
-                 f"peak, {_rng(rr['abs_peak_err_sampled_pct'])} % sampled-vs-sampled. The gap "
-                 "between these two columns is the definition of the measured peak (a polynomial "
-                 "through 1 kHz maxima vs the model's continuous peak), not the model.")
+                 f"peak, {_rng(rr['abs_peak_err_sampled_pct'])} % sampled-vs-sampled (model "
+                 "sampled at the measured instants). The two differ by up to "
+                 f"{_fmt(gap)} percentage points: that much of the error is the *definition* "
+                 "of the measured peak (a polynomial through 1 kHz maxima against the model's "
+                 "continuous peak), the rest is the model.")
         cd = max(abs(x) for x in rr["coupling_diff_peak_plate_pct"])
         L.append(f"- **coupling scheme ({m})**: the staggered scheme's one-step lag changes the "
                  f"peak plate force by at most {_fmt(cd, 3)} % at dt = {v['dt']:g} s, so the "
@@ -644,14 +717,17 @@ def reproduction(archive_path: str | Path, /) -> str:
         r = ids["linear"]
         pm = r["parameters"]
         u = r.get("uncertainty") or {}
+        adequate = r["rms_residual_n"] < 10 * r["noise_sd_n"] and not r["at_bounds"]
         L.append(f"- **identified linear parameters** (m {_fmt(100 * pm['mass_frac'])} %, "
                  f"f {_fmt(pm['freq_hz'])} Hz, ζ {_fmt(100 * pm['zeta'])} %) against the "
-                 "paper's 60 %, 70 Hz, 25 %: the session is a synthetic one whose generator "
-                 "truth is not read here; differences beyond the repetition spread "
-                 + ("(sd: " + ", ".join(f"{n} {_fmt(u['parameters'][n]['std'], 3)}"
-                                      for n in r['names']) + ")" if u else "")
-                 + " point to a different body, not a failed fit (the cost eq. 7 at the paper's "
-                 "parameters on this session is in the paper-parameter NRMSE/rss below).")
+                 "paper's 60 %, 70 Hz, 25 % (repetition sd "
+                 + (", ".join(f"{n} {_fmt(u['parameters'][n]['std'], 3)}" for n in r['names'])
+                    if u else "n/a") + "): "
+                 + ("the fit reaches the noise level, so a difference beyond the spread is a "
+                    "different body, not a failed fit." if adequate else
+                    "the fit does not reach the noise level (previous section), so these are "
+                    "the parameters of the best *compromise* of an inadequate model; they should "
+                    "not be read as the body's properties."))
     for t in tests:
         if t == ids[v["models"][0]]["test"]:
             e = v["per_test"][t]["models"]

@@ -57,9 +57,6 @@ RTOL, ATOL = 1e-9, 1e-12
 #: Pipeline order of the stages (a record name is a stage name or ``<stage>_<variant>``).
 ORDER = ("ingest", "screen", "peaks", "represent", "identify", "validate", "diagnose",
          "floors")
-SECTIONS = {"ingest": "ingest", "screen": "screen", "peaks": "peaks",
-            "represent": "represent", "identify": "identify", "validate": "validate",
-            "diagnose": "diagnose", "floors": "floors"}
 
 
 def stage_of(record: str, /) -> str | None:
@@ -215,7 +212,7 @@ def recorded_session(f: h5py.File, /) -> Path | None:
 def _section_and_extras(stage: str, config_json: str) -> tuple[Any, dict[str, Any]]:
     """The stored config as the stage's dataclass, plus the record's extra keys (model...)."""
     data = json.loads(config_json) if config_json else {}
-    cls = type(getattr(cfgmod.Config(), SECTIONS[stage]))
+    cls = type(getattr(cfgmod.Config(), stage))  # each stage's config section has its name
     names = {fl.name for fl in dataclasses.fields(cls)}
     section = cfgmod.section_from_dict(cls, {k: v for k, v in data.items() if k in names},
                                        where=f"{stage}.")
