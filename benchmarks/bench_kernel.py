@@ -13,6 +13,8 @@ couplings. Reported side by side, in the same run:
   previous step without the kernel's in-step re-check);
 * scipy ``solve_ivp`` RK45 with a contact-end event (``rtol=1e-8, atol=1e-12``), a few
   simulations one after the other;
+* the kernel on one numba thread (a quarter of the sets), and the 1-minute load average
+  before and after (other processes share the cores, so the load says how much was ours);
 * the peak memory of a 10^6-set batch (with RSS), measured in a fresh subprocess as the
   growth of the resident set size (``ru_maxrss``) over the warmed-up interpreter.
 """
@@ -28,7 +30,7 @@ import time
 
 import numpy as np
 
-N_SETS = 200_000
+N_SETS = 100_000
 N_NUMPY = 20_000
 N_IVP = 4
 DT = 1e-5
@@ -93,6 +95,10 @@ def numpy_batch(p: dict, *, dt: float = DT, duration: float = DURATION, g: float
     return pkc, pkp
 
 
+def _head(p: dict, n: int) -> dict:
+    return {k: (v[:n] if np.ndim(v) else v) for k, v in p.items()}
+
+
 def _rate(fn, n: int, repeat: int = 2) -> float:
     best = math.inf
     for _ in range(repeat):
@@ -146,7 +152,9 @@ def run() -> dict:
 
     res: dict = {"problem": "child 0.21 kg 70 Hz zeta 0.25 (+-5 %), h 0.5 m, plate 15 kg "
                             "370 Hz 1 %, dt 1e-5 s, 0.03 s, linear",
-                 "numba_threads": numba.get_num_threads(), "n_sets": N_SETS}
+                 "numba_threads": numba.get_num_threads(), "n_sets": N_SETS,
+                 # other processes share the 2 cores: the load says how much was ours
+                 "load_average_1min_before": round(os.getloadavg()[0], 2)}
     for coupling in ("monolithic", "staggered"):
         res[coupling] = {
             "kernel_sims_per_s": round(_rate(lambda: kernel.simulate_batch(
@@ -156,9 +164,17 @@ def run() -> dict:
             "kernel_with_rss_sims_per_s": round(_rate(lambda: kernel.simulate_batch(
                 p, coupling=coupling, sample_times=SAMPLE_T, measured=meas), N_SETS)),
         }
+        n_threads = numba.get_num_threads()
+        numba.set_num_threads(1)
+        try:
+            res[coupling]["kernel_one_thread_sims_per_s"] = round(_rate(
+                lambda: kernel.simulate_batch(_head(p, N_SETS // 4),
+                                              coupling=coupling), N_SETS // 4))
+        finally:
+            numba.set_num_threads(n_threads)
 
     # numpy-vectorised batch (monolithic), full length, and its agreement with the kernel
-    pn = {k: (v[:N_NUMPY] if np.ndim(v) else v) for k, v in p.items()}
+    pn = _head(p, N_NUMPY)
     t0 = time.perf_counter()
     pkc, pkp = numpy_batch(pn)
     np_rate = N_NUMPY / (time.perf_counter() - t0)
@@ -189,4 +205,5 @@ def run() -> dict:
         res[coupling]["ratio_to_solve_ivp"] = round(r / ivp_rate)
         res[coupling]["meets_200k_target"] = r >= 200_000
     res["memory_1e6"] = memory_1e6()
+    res["load_average_1min_after"] = round(os.getloadavg()[0], 2)
     return res

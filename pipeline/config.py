@@ -225,7 +225,12 @@ class DiagnoseConfig:
     popsize: int = 20
     """Differential evolution population per coordinate."""
     maxiter: int = 120
-    """Differential evolution generations per fit."""
+    """Differential evolution generations per fit (at most)."""
+    max_population: int = 160
+    """Cap of the differential evolution population (popsize x coordinates)."""
+    de_tol: float = 1e-3
+    """Differential evolution convergence tolerance (relative spread of the population's
+    costs)."""
     jobs: int = 2
     """Worker processes fitting a round's candidates in parallel (1: in this process; the
     result is the same, every fit is seeded)."""

@@ -28,9 +28,11 @@ popsize = 8
 maxiter = 30
 refine_maxiter = 200
 max_effects = 1
+jobs = 1
 """
 FAST = cfgmod.from_dict({"diagnose": {"popsize": 8, "maxiter": 30, "refine_maxiter": 200,
-                                      "max_effects": 1}})
+                                      "max_effects": 1, "jobs": 1}})
+pytestmark = pytest.mark.timeout(900)
 
 
 @pytest.fixture(scope="module")

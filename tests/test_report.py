@@ -91,3 +91,15 @@ def test_missing_archive_is_a_clear_error(tmp_path):
     with pytest.raises(ArchiveError, match="archive not found"):
         report.run(tmp_path / "none.h5", out=tmp_path / "rep")
     assert not (tmp_path / "rep" / "index.html").exists()
+
+
+def test_validation_summary_becomes_one_row_per_test_and_model():
+    s = {"per_test": {"T01": {"trial": "T01_07", "measured_peak_poly_n": 381.7, "models": {
+        "linear": {"peak_err_pct": -27.5, "nrmse": 0.19, "coupling_diff_pct": {"x": 1.0}},
+        "bilinear": {"peak_err_pct": 2.7, "nrmse": 0.18}}}}, "dt": 1e-5}
+    page = report.validation_tables(s)
+    assert "<td>T01</td><td>T01_07</td><td>linear</td><td>381.7</td><td>-27.5</td>" \
+           "<td>0.19</td></tr>" in page
+    assert "<td>T01</td><td>T01_07</td><td>bilinear</td><td>381.7</td><td>2.7</td>" in page
+    assert "coupling_diff_pct" not in page  # nested detail left out of the row
+    assert "<td>dt</td><td>1e-05</td>" in page

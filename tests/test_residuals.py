@@ -150,3 +150,4 @@ def test_height_trend_and_information_criteria():
     assert_allclose(ic["bic"], 10 * np.log(2.0) + 3 * np.log(10), rtol=1e-12)
     with pytest.raises(ModelError, match="need n >= 1"):
         res.information_criteria(1.0, 0, 1)
+

@@ -116,7 +116,9 @@ def test_cli_json_is_one_document_and_exit_codes(small, tmp_path):
 def test_real_make_targets_do_nothing_the_second_time(small, tmp_path):
     """The real Makefile and the real `pipeline`: a second `make` finds nothing to do."""
     out = tmp_path / "mk"
-    common = [f"SESSION={small}", f"OUT={out}", "STAMP=pyproject.toml",
+    installed = tmp_path / "installed"  # stands for .venv/.installed: newer than pyproject
+    installed.write_text("")
+    common = [f"SESSION={small}", f"OUT={out}", f"STAMP={installed}",
               f"BIN={Path(sys.executable).parent}", "PIPELINE_PROGRESS=0"]
     r = subprocess.run(["make", "--no-print-directory", "stage-represent", *common], cwd=ROOT,
                        capture_output=True, text=True, timeout=300)

@@ -111,3 +111,22 @@ def test_an_archive_without_ingest_record_is_refused(tmp_path):
         f.create_group("session")
     with pytest.raises(ArchiveError, match="no ingest record"):
         verify.run(tmp_path / "x.h5")
+
+
+def test_run_metadata_keys_and_the_order_of_variants():
+    assert verify.volatile("fit_seconds") and verify.volatile("seconds__json")
+    assert verify.volatile("completed_utc") and verify.volatile("git_commit")
+    assert not verify.volatile("window_s") and not verify.volatile("summary__json")
+    recs = ["validate", "identify_bilinear", "diagnose_linear", "identify_linear", "ingest"]
+    assert verify.record_order(recs + ["unknown_stage"]) == ["ingest", "identify_linear", "identify_bilinear", "validate",
+                     "diagnose_linear"]
+
+
+def test_a_difference_inside_a_json_attribute_is_named_by_its_path(tmp_path):
+    with h5py.File(tmp_path / "j.h5", "w") as f:
+        for name, v in (("a", 0.5), ("b", 0.6)):
+            f.create_group(name).attrs["summary__json"] = arc.dumps(
+                {"ranking": [{"effect": "x", "gap": 1.0, "fit_seconds": len(name)},
+                             {"effect": "y", "gap": v}]})
+        d = verify.compare(f["a"], f["b"], exact=False)
+    assert d == "/a attr summary__json at .ranking[1].gap: stored 0.5, re-derived 0.6"

@@ -8,8 +8,10 @@ them from the archive. Everything here is SI (N, s, m, kg).
 Procedure (see also the README section "diagnose")
 ----------------------------------------------------
 1. **Fit** a model (:class:`~pipeline.model.effects.ModelSpec`) on the identification data
-   (the identification test's representative trial): residual sum of squares between the
-   measured and simulated plate force at the samples in ``(0, fit_window]`` after impact;
+   (the identification test's representative trial and its nearest repetitions): residual
+   sum of squares between the measured and simulated plate force at the samples in
+   ``(0, fit_window]`` after impact, the model shifted by one fitted nuisance
+   ``time_shift_s`` against the detected impact instants;
    a global search (differential evolution, :func:`pipeline.model.identification.
    population_search`, seeded with the previous model's optimum nested in the augmented
    space) and a bounded Nelder-Mead refinement (:func:`pipeline.model.identification.
@@ -72,6 +74,9 @@ class TrialData:
     t_B: float
     t_D: float
     noise: np.ndarray
+    head_speed: float = float("nan")
+    """Head speed just before impact from the markers (m/s, downward positive; NaN if
+    unknown): independent evidence on the impact velocity."""
 
     def mask(self, *, start: float, stop: float, after_contact: bool = False) -> np.ndarray:
         m = (self.t >= start - 1e-9) & (self.t <= stop + 1e-9)
@@ -102,6 +107,8 @@ class Settings:
     shift_step: float = 5e-6
     candidates: tuple[str, ...] = ()
     """Effects tried (empty: every registered one)."""
+    max_population: int = 160
+    de_tol: float = 1e-3
     jobs: int = 1
     """Worker processes fitting the candidates of a round in parallel."""
     effect_modules: tuple[str, ...] = ()
@@ -204,7 +211,8 @@ class Simulator:
         if not trials:
             return []
         h = self.settings.dt
-        t_end = max(float(tr.t.max()) for tr in trials)
+        # the grid covers the latest sample at the largest alignment shift
+        t_end = max(float(tr.t.max()) for tr in trials) + max(self.settings.max_shift, 0.0)
         n = int(math.ceil(max(t_end, h) / h)) + 1
         grid = np.arange(n + 1) * h
         x = np.atleast_2d(x)
@@ -394,9 +402,12 @@ def fit(spec: fx.ModelSpec, ident_trials: Sequence[TrialData], /, *,
                           for c in coords))
     if not init:
         init.append(tuple(float(c.neutral) for c in coords))
+    # population = popsize per coordinate, capped: the augmented models of later rounds
+    # have up to ~15 coordinates and the cap keeps a round's cost bounded
+    popsize = max(4, min(settings.popsize, settings.max_population // len(coords)))
     runs = ident.population_search(space, evaluate, seeds=[settings.seed],
-                                   popsize=settings.popsize, maxiter=settings.maxiter,
-                                   tol=1e-6, init_points=init)
+                                   popsize=popsize, maxiter=settings.maxiter,
+                                   tol=settings.de_tol, init_points=init)
     best = runs[0]
     x_start, c_start = np.asarray(best["x"], float), float(best["cost"])
     for pt in init:  # the starts themselves (DE keeps them only as population members)
@@ -516,6 +527,36 @@ def locate(trials: Sequence[TrialData], preds: Sequence[np.ndarray], /, *,
     }
 
 
+def kinematic_evidence(trials: Sequence[TrialData], /, *, g: float = 9.81, z: float = 3.0,
+                       min_deviation: float = 0.01) -> dict[str, Any]:
+    """Measured pre-impact head speed against sqrt(2 g h) (direct evidence, no fit).
+
+    A constant impact-speed factor is not identifiable from the plate force (the contact
+    force scales with ``m v`` and the fitted mass absorbs it), so the marker kinematics are
+    the only evidence for ``impact_velocity``. Deviation is flagged when the mean ratio
+    differs from 1 by more than ``z`` standard errors *and* by more than ``min_deviation``
+    (the marker-based speed's own systematic uncertainty: release-height spread, marker
+    placement).
+    """
+    r = np.array([tr.head_speed / math.sqrt(2.0 * g * tr.height) for tr in trials
+                  if np.isfinite(tr.head_speed) and tr.height > 0])
+    if r.size < 3:
+        return {"n_trials": int(r.size), "speed_ratio": None, "detected": False}
+    mean = float(np.mean(r))
+    sem = float(np.std(r, ddof=1) / math.sqrt(r.size))
+    per_h: dict[str, Any] = {}
+    for h in sorted({tr.height for tr in trials}):
+        rr = [tr.head_speed / math.sqrt(2.0 * g * h) for tr in trials
+              if tr.height == h and np.isfinite(tr.head_speed)]
+        if rr:
+            per_h[f"{h:g}"] = {"n": len(rr), "speed_ratio": float(np.mean(rr))}
+    dev = abs(mean - 1.0)
+    return {"n_trials": int(r.size), "speed_ratio": mean, "sem": sem,
+            "z": dev / sem if sem > 0 else float("inf"), "per_height": per_h,
+            "detected": bool(dev > z * sem and dev > min_deviation),
+            "min_deviation": min_deviation}
+
+
 def _pct_drop(before: Mapping[str, float], after: Mapping[str, float]) -> dict[str, float]:
     return {k: (100.0 * (before[k] - after.get(k, 0.0)) / before[k] if before[k] > 0
                 else 0.0) for k in before}
@@ -531,7 +572,8 @@ class Problem:
     ctx : ModelContext
         Session facts (x_max/v_max are filled by the diagnosis).
     ident : tuple of TrialData
-        Identification data (the identification test's representative trial).
+        Identification data (the identification test's representative trial, first, and
+        the repetitions closest to the test's average).
     heldout : tuple of TrialData
         Held-out trials the gap is judged on (never contains an identification trial).
     trials : tuple of TrialData
@@ -767,6 +809,8 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
     all_preds = sim.predict(base_fit.x_model, prob.trials)
     bands = model_bands(base_fit, ctx, settings)
     located = locate(prob.trials, all_preds, settings=settings, bands=bands, noise=prob.noise)
+    kin = kinematic_evidence(prob.trials, g=settings.g, z=settings.z)
+    located["kinematics"] = kin
     by_id = {tr.trial_id: p for tr, p in zip(prob.trials, all_preds)}
     cur_preds = [by_id[tr.trial_id] if tr.trial_id in by_id else
                  sim.predict(base_fit.x_model, [tr])[0] for tr in prob.heldout]
@@ -793,6 +837,7 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
         "stopped_because": reason,
         "message": ("no named effect explains the gap" if not effects_sel else
                     " -> ".join(effects_sel)),
+        "evidence": _evidence(kin, first_ranking),
         "where": _where(located),
     }
     final_spec = current.spec
@@ -817,6 +862,18 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
         "seconds": _time.perf_counter() - t0, "_final_fit": current, "_base_fit": base_fit,
         "_ctx": ctx,
     }
+
+
+def _evidence(kin: Mapping[str, Any], ranking: Sequence[Mapping[str, Any]]) -> list[dict]:
+    """Effects seen directly in the measurements although they do not shrink the gap."""
+    if not kin.get("detected"):
+        return []
+    iv = next((e for e in ranking if e["effect"] == "impact_velocity"), {})
+    return [{"effect": "impact_velocity", "source": "head markers before impact",
+             "speed_ratio": kin["speed_ratio"], "sem": kin["sem"],
+             "gap_shrink_pct": iv.get("shrink_pct"),
+             "note": "a constant impact-speed factor is absorbed by the fitted mass: it "
+                     "does not change the force gap"}]
 
 
 def _where(located: Mapping[str, Any]) -> dict[str, Any]:

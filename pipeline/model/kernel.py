@@ -65,7 +65,7 @@ from ..errors import ModelError
 from . import newmark
 from .simulate import check_options, n_steps_for
 
-# The fast path's vector loops read ~30 and write ~11 arrays; LLVM's default limit of 8
+# The fast path's vector loops read ~25 and write ~20 arrays; LLVM's default limit of 8
 # run-time pointer-overlap checks would keep them scalar (checks run once per loop).
 _llvm.set_option("pipeline", "-runtime-memory-check-threshold=2048")
 _llvm.set_option("pipeline", "-vectorize-memory-check-threshold=2048")
@@ -84,6 +84,9 @@ PARAMS: dict[str, float | None] = {
 _FIELDS = ("mass", "stiffness", "damping", "impact_velocity", "surface_mass",
            "surface_stiffness", "surface_damping", "x_bl", "v_bl", "alpha_k", "alpha_c",
            "sensor_cutoff_hz", "torso_mass", "neck_stiffness", "neck_damping", "hc_delta_ref")
+# Rows of the fast path's per-chunk constants array.
+(_C_IMH, _C_MH, _C_IMF, _C_KF, _C_CF, _C_PE, _C_IP, _C_K1, _C_K2, _C_C1, _C_C2, _C_XBL,
+ _C_VBL) = range(13)
 # Rows of the packed output array.
 _O_PKC, _O_PKP, _O_TPC, _O_TPP, _O_DUR, _O_RSS = range(6)
 
@@ -447,53 +450,95 @@ def _run(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples, chu
 # The hot loops of the fast path are small separate functions with straight-line bodies
 # (both operands loaded before a select, no short-circuit logic, no values live after the
 # loop) so that LLVM vectorises them over the chunk's sets.
+# Per-set state bits of the fast path (one int8 array, fewer pointers to check):
+# the contact state and branches chosen for the next step, contact-phase event, and, for
+# the monolithic step just taken, "recompute" and the state it assumed.
+_B_ON, _B_KB, _B_CB, _B_EV, _B_REDO, _B_ONP = 1, 2, 4, 8, 16, 32
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+def _fp_next_mode(jj, nclip, x_h, v_h, x_f, v_f, CO, phase, st, fis, ds, dds, extra):
+    """Contact state and branches for the next step from the new state of set jj; returns
+    1 if it starts/ends the first contact phase. ``extra`` bits are or-ed into st."""
+    d = x_h - x_f
+    dd = v_h - v_f
+    kb = abs(d) > CO[_C_XBL, jj]
+    cb = abs(dd) > CO[_C_VBL, jj]
+    a1 = CO[_C_K1, jj]; a2 = CO[_C_K2, jj]; b1 = CO[_C_C1, jj]; b2 = CO[_C_C2, jj]
+    kk = a2 if kb else a1
+    cc = b2 if cb else b1
+    fi = kk * d + cc * dd
+    on = ((d > 0.0) & ((fi > 0.0) | nclip)) | ((d == 0.0) & (dd > 0.0))
+    ph = phase[jj]
+    ev = ((ph == 0) & on) | ((ph == 1) & (~on))
+    st[jj] = np.int8(((_B_ON if on else 0) | (_B_KB if kb else 0) | (_B_CB if cb else 0)
+                      | (_B_EV if ev else 0)) | extra)
+    fis[jj] = fi
+    ds[jj] = d
+    dds[jj] = dd
+    return 1 if ev else 0
+
+
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _fp_mode(nc, nclip, xh, vh, xf, vf, k1, k2, c1, c2, xbl, vbl, phase,
-             kks, ccs, ons, fis, ds, dds, event):
+def _fp_mode(nc, nclip, xh, vh, xf, vf, CO, phase, st, fis, ds, dds):
+    """Contact state for the first step (state at t_0); returns the number of events."""
+    n_event = 0
     for jj in range(nc):
-        d = xh[jj] - xf[jj]
-        dd = vh[jj] - vf[jj]
-        kb = abs(d) > xbl[jj]
-        cb = abs(dd) > vbl[jj]
-        a1 = k1[jj]; a2 = k2[jj]; b1 = c1[jj]; b2 = c2[jj]
-        kk = a2 if kb else a1
-        cc = b2 if cb else b1
-        fi = kk * d + cc * dd
-        on = ((d > 0.0) & ((fi > 0.0) | nclip)) | ((d == 0.0) & (dd > 0.0))
-        ph = phase[jj]
-        event[jj] = ((ph == 0) & on) | ((ph == 1) & (~on))
-        kks[jj] = kk
-        ccs[jj] = cc
-        ons[jj] = on
-        fis[jj] = fi
-        ds[jj] = d
-        dds[jj] = dd
+        n_event += _fp_next_mode(jj, nclip, xh[jj], vh[jj], xf[jj], vf[jj], CO, phase, st, fis,
+                                 ds, dds, 0)
+    return n_event
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _fp_coef(CO, jj, s):
+    """(on, k, c) of the step from the state bits s of set jj."""
+    a1 = CO[_C_K1, jj]; a2 = CO[_C_K2, jj]; b1 = CO[_C_C1, jj]; b2 = CO[_C_C2, jj]
+    kk = a2 if (s & _B_KB) != 0 else a1
+    cc = b2 if (s & _B_CB) != 0 else b1
+    return (s & _B_ON) != 0, kk, cc
+
+
+@njit(cache=True, error_model="numpy")
+def _fp_peaks(nc, ti, fout, praw, pkc, tpc, pkp, tpp):
+    for jj in range(nc):
+        fo = fout[jj]
+        y = praw[jj]
+        pc = pkc[jj]; tc = tpc[jj]; pp = pkp[jj]; tp = tpp[jj]
+        up_c = fo > pc
+        up_p = y > pp
+        pkc[jj] = fo if up_c else pc
+        tpc[jj] = ti if up_c else tc
+        pkp[jj] = y if up_p else pp
+        tpp[jj] = ti if up_p else tp
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _fp_mono(nc, h, g, nclip, rigid, xh, vh, xf, vf, xhn, vhn, xfn, vfn, imh, mh, imf, kf, cf,
-             Pe, kks, ccs, ons, ds, dds, redo, fout, praw):
+def _fp_mono2(nc, h, g, ti, nclip, rigid, xh, vh, xf, vf, xhn, vhn, xfn, vfn, CO, phase, st, dp,
+              dds, fis, ds, praw, pkc, tpc, pkp, tpp):
+    """One monolithic step for the chunk (mode of step i in st/dp/dds), peaks at t_i (not
+    for sets flagged to be recomputed) and the mode of step i+1 (overwrites st/fis/ds/dds).
+    Returns (sets to recompute, contact-phase events)."""
     bnm = 0.25 * h * h
     gnm = 0.5 * h
+    n_redo = 0
+    n_event = 0
     for jj in range(nc):
-        on = ons[jj]
-        kk = kks[jj]; cc = ccs[jj]
+        on, kk, cc = _fp_coef(CO, jj, st[jj])
         kon = kk if on else 0.0
         con = cc if on else 0.0
-        d = ds[jj]; dd = dds[jj]
+        d = dp[jj]; dd = dds[jj]
         F0 = kon * d + con * dd
         xh0 = xh[jj]; vh0 = vh[jj]; xf0 = xf[jj]; vf0 = vf[jj]
-        mhj = mh[jj]
-        # the same expressions as the per-set constants of the general kernel
+        mhj = CO[_C_MH, jj]
         e = gnm * con + bnm * kon
-        qv = 1.0 / (Pe[jj] + e)
+        qv = 1.0 / (CO[_C_PE, jj] + e)
         q = 0.0 if rigid else qv
         ihh = 1.0 / (mhj + e - e * e * q)
-        ah0 = g - F0 * imh[jj]
+        ah0 = g - F0 * CO[_C_IMH, jj]
         xht = xh0 + h * vh0 + bnm * ah0
         vht = vh0 + gnm * ah0
-        kfj = kf[jj]; cfj = cf[jj]
-        af0 = (F0 - kfj * xf0 - cfj * vf0) * imf[jj]
+        kfj = CO[_C_KF, jj]; cfj = CO[_C_CF, jj]
+        af0 = (F0 - kfj * xf0 - cfj * vf0) * CO[_C_IMF, jj]
         xft = xf0 + h * vf0 + bnm * af0
         vft = vf0 + gnm * af0
         Ft = kon * (xht - xft) + con * (vht - vft)
@@ -509,29 +554,43 @@ def _fp_mono(nc, h, g, nclip, rigid, xh, vh, xf, vf, xhn, vhn, xfn, vfn, imh, mh
         F1 = kk * d1 + cc * (vh1 - vf1)
         c_on = (d1 < 0.0) | ((~nclip) & (F1 < 0.0))
         c_off = (d1 > 0.0) & (nclip | (F1 > 0.0))
-        redo[jj] = c_on if on else c_off
+        contra = c_on if on else c_off
+        n_redo += 1 if contra else 0
         fo = F1 if on else 0.0
-        fout[jj] = fo
         pp = kfj * xf1 + cfj * vf1
-        praw[jj] = fo if rigid else pp
+        y = fo if rigid else pp
+        praw[jj] = y
+        pc = pkc[jj]; tc = tpc[jj]; pq = pkp[jj]; tq = tpp[jj]
+        up_c = (fo > pc) & (~contra)
+        up_p = (y > pq) & (~contra)
+        pkc[jj] = fo if up_c else pc
+        tpc[jj] = ti if up_c else tc
+        pkp[jj] = y if up_p else pq
+        tpp[jj] = ti if up_p else tq
         xhn[jj] = xh1; vhn[jj] = vh1; xfn[jj] = xf1; vfn[jj] = vf1
+        extra = (_B_REDO if contra else 0) | (_B_ONP if on else 0)
+        n_event += _fp_next_mode(jj, nclip, xh1, vh1, xf1, vf1, CO, phase, st, fis, ds, dds,
+                                 extra)
+    return n_redo, n_event
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _fp_stag(nc, h, g, nclip, rigid, xh, vh, xf, vf, imh, mh, imf, kf, cf, iP, kks, ccs, ons,
-             ds, dds, Pprev, fout, praw):
+def _fp_stag2(nc, h, g, ti, nclip, rigid, xh, vh, xf, vf, CO, phase, st, dp, dds, fis, ds,
+              Pprev, praw, pkc, tpc, pkp, tpp):
+    """One staggered step (paper I-IX) for the chunk, peaks at t_i, the next mode.
+    Returns the number of contact-phase events."""
     bnm = 0.25 * h * h
     gnm = 0.5 * h
+    n_event = 0
     for jj in range(nc):
-        on = ons[jj]
-        kk = kks[jj]; cc = ccs[jj]
+        on, kk, cc = _fp_coef(CO, jj, st[jj])
         kon = kk if on else 0.0
         con = cc if on else 0.0
-        d = ds[jj]; dd = dds[jj]
+        d = dp[jj]; dd = dds[jj]
         F0 = kon * d + con * dd
         xh0 = xh[jj]; vh0 = vh[jj]; xf0 = xf[jj]; vf0 = vf[jj]
-        mhj = mh[jj]
-        ah0 = g - F0 * imh[jj]
+        mhj = CO[_C_MH, jj]
+        ah0 = g - F0 * CO[_C_IMH, jj]
         xht = xh0 + h * vh0 + bnm * ah0
         vht = vh0 + gnm * ah0
         ihh = 1.0 / (mhj + gnm * con + bnm * kon)
@@ -544,32 +603,61 @@ def _fp_stag(nc, h, g, nclip, rigid, xh, vh, xf, vf, imh, mh, imf, kf, cf, iP, k
         Fi = Fl if on else 0.0
         s2 = (d1 > 0.0) & (nclip | (Fi > 0.0))
         Pi = Fi if s2 else 0.0
-        kfj = kf[jj]; cfj = cf[jj]
-        af0 = (Pprev[jj] - kfj * xf0 - cfj * vf0) * imf[jj]
+        kfj = CO[_C_KF, jj]; cfj = CO[_C_CF, jj]
+        af0 = (Pprev[jj] - kfj * xf0 - cfj * vf0) * CO[_C_IMF, jj]
         xft = xf0 + h * vf0 + bnm * af0
         vft = vf0 + gnm * af0
-        afn = (Pi - cfj * vft - kfj * xft) * iP[jj]
+        afn = (Pi - cfj * vft - kfj * xft) * CO[_C_IP, jj]
         xf1 = xft + bnm * afn
         vf1 = vft + gnm * afn
         Pprev[jj] = Pi
-        fout[jj] = Fi
         pp = kfj * xf1 + cfj * vf1
-        praw[jj] = Pi if rigid else pp
+        y = Pi if rigid else pp
+        praw[jj] = y
+        pc = pkc[jj]; tc = tpc[jj]; pq = pkp[jj]; tq = tpp[jj]
+        up_c = Fi > pc
+        up_p = y > pq
+        pkc[jj] = Fi if up_c else pc
+        tpc[jj] = ti if up_c else tc
+        pkp[jj] = y if up_p else pq
+        tpp[jj] = ti if up_p else tq
         xh[jj] = xh1; vh[jj] = vh1; xf[jj] = xf1; vf[jj] = vf1
+        n_event += _fp_next_mode(jj, nclip, xh1, vh1, xf1, vf1, CO, phase, st, fis, ds, dds, 0)
+    return n_event
 
 
 @njit(cache=True, error_model="numpy")
-def _fp_peaks(nc, ti, fout, praw, pkc, tpc, pkp, tpp, yprev_out):
+def _fp_track(nc, tidx, h, clip, st, phase, tstart, dur, fis, ds, fip, dp):
+    """First-contact-phase start/end at step index tidx for the flagged sets (rare)."""
     for jj in range(nc):
-        fo = fout[jj]
-        y = praw[jj]
-        pc = pkc[jj]; tc = tpc[jj]; pp = pkp[jj]; tp = tpp[jj]
-        up_c = fo > pc
-        up_p = y > pp
-        pkc[jj] = fo if up_c else pc
-        tpc[jj] = ti if up_c else tc
-        pkp[jj] = y if up_p else pp
-        tpp[jj] = ti if up_p else tp
+        if (st[jj] & _B_EV) == 0:
+            continue
+        d = ds[jj]
+        fi = fis[jj]
+        if phase[jj] == 0:
+            if tidx == 0:
+                tstart[jj] = 0.0
+            else:
+                frac = -dp[jj] / (d - dp[jj]) if (dp[jj] <= 0.0 and d > 0.0) else 1.0
+                tstart[jj] = (tidx - 1 + frac) * h
+            phase[jj] = 1
+        else:
+            if clip and fip[jj] > 0.0 and fi <= 0.0:
+                frac = fip[jj] / (fip[jj] - fi)
+            elif dp[jj] > 0.0 and d <= 0.0:
+                frac = dp[jj] / (dp[jj] - d)
+            else:
+                frac = 1.0
+            dur[jj] = (tidx - 1 + frac) * h - tstart[jj]
+            phase[jj] = 2
+
+
+@njit(cache=True, error_model="numpy")
+def _fp_count_bit(nc, st, bit):
+    s = 0
+    for jj in range(nc):
+        s += 1 if (st[jj] & bit) != 0 else 0
+    return s
 
 
 @njit(cache=True, error_model="numpy")
@@ -610,10 +698,11 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
     for ic in prange(n_chunks):
         j0 = ic * chunk
         nc = min(chunk, n - j0)
-        mh = np.empty(nc); imh = np.empty(nc); imf = np.empty(nc); kf = np.empty(nc)
-        cf = np.empty(nc); mf = np.empty(nc); k1 = np.empty(nc); c1 = np.empty(nc)
-        k2 = np.empty(nc); c2 = np.empty(nc); xbl = np.empty(nc); vbl = np.empty(nc)
-        iP = np.empty(nc); pbound = np.empty(nc); Pe = np.empty(nc)
+        CO = np.empty((13, nc))
+        mh = CO[_C_MH]; imh = CO[_C_IMH]; imf = CO[_C_IMF]; kf = CO[_C_KF]; cf = CO[_C_CF]
+        k1 = CO[_C_K1]; c1 = CO[_C_C1]; k2 = CO[_C_K2]; c2 = CO[_C_C2]; xbl = CO[_C_XBL]
+        vbl = CO[_C_VBL]; iP = CO[_C_IP]; Pe = CO[_C_PE]
+        mf = np.empty(nc); pbound = np.empty(nc)
         for jj in range(nc):
             j = j0 + jj
             mh[jj] = par[_MH, j]; imh[jj] = 1.0 / par[_MH, j]
@@ -632,8 +721,7 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
         # state at t_{i-1}, the start-of-step copy for recomputation, per-step values
         xh = np.zeros(nc); vh = np.empty(nc); xf = np.zeros(nc); vf = np.zeros(nc)
         xho = np.zeros(nc); vho = np.zeros(nc); xfo = np.zeros(nc); vfo = np.zeros(nc)
-        kks = np.zeros(nc); ccs = np.zeros(nc); ons = np.zeros(nc, np.bool_)
-        redo = np.zeros(nc, np.bool_)
+        st = np.zeros(nc, np.int8)
         fout = np.zeros(nc); praw = np.zeros(nc)
         Pprev = np.zeros(nc); yprev = np.zeros(nc)
         pkc = np.full(nc, -np.inf); pkp = np.full(nc, -np.inf)
@@ -646,113 +734,104 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
         for jj in range(nc):
             vh[jj] = par[_V0, j0 + jj]
         k_next = 0
-        for i in range(n_steps + 2):
+        # t_0: the first step's contact state, and the outputs at the initial state
+        n_event = _fp_mode(nc, nclip, xh, vh, xf, vf, CO, phase, st, fis, ds, dds)
+        for jj in range(nc):
+            on0, kk0, cc0 = _fp_coef(CO, jj, st[jj])
+            f0 = (kk0 * ds[jj] + cc0 * dds[jj]) if on0 else 0.0
+            fout[jj] = f0
+            praw[jj] = f0 if rigid else 0.0
+            Pprev[jj] = f0
+        _fp_peaks(nc, 0.0, fout, praw, pkc, tpc, pkp, tpp)
+        stopped = False
+        for i in range(n_steps + 1):
             ti = i * h
-            if early and i > 0 and (i % 16 == 0) and k_next >= n_samp and i <= n_steps:
-                tau = t_end - (i - 1) * h
-                all_done = True
-                for jj in range(nc):
-                    d = xh[jj] - xf[jj]
-                    if phase[jj] == 1 or d > 0.0 or pkc[jj] < 0.0:
-                        all_done = False
-                        break
-                    E2 = kf[jj] * xf[jj] * xf[jj] + mf[jj] * vf[jj] * vf[jj]
-                    amp = math.sqrt(E2 / kf[jj]) if not rigid else 0.0
-                    amp = amp * (1.0 + 1e-9) + 1e-300
-                    xend = xh[jj] + vh[jj] * tau + 0.5 * g * tau * tau
-                    if not (xh[jj] + amp < 0.0 and xend + amp < 0.0):
-                        all_done = False
-                        break
-                    if pbound[jj] * math.sqrt(E2) * (1.0 + 1e-9) >= pkp[jj]:
-                        all_done = False
-                        break
-                if all_done:
-                    break
-            # (1) contact state and coefficients from the state at t_{i-1} (vector loop)
-            _fp_mode(nc, nclip, xh, vh, xf, vf, k1, k2, c1, c2, xbl, vbl, phase,
-                     kks, ccs, ons, fis, ds, dds, event)
-            # (2) first-contact-phase tracking at index i-1 (rare: scalar loop)
-            if _fp_count(nc, event) > 0:
-                iprev = i - 1 if i > 0 else 0
-                for jj in range(nc):
-                    if not event[jj]:
-                        continue
-                    d = ds[jj]
-                    fi = fis[jj]
-                    if phase[jj] == 0:
-                        if i == 0:
-                            tstart[jj] = 0.0
-                        else:
-                            frac = -dp[jj] / (d - dp[jj]) if (dp[jj] <= 0.0 and d > 0.0) else 1.0
-                            tstart[jj] = (iprev - 1 + frac) * h
-                        phase[jj] = 1
-                    else:
-                        if clip and fip[jj] > 0.0 and fi <= 0.0:
-                            frac = fip[jj] / (fip[jj] - fi)
-                        elif dp[jj] > 0.0 and d <= 0.0:
-                            frac = dp[jj] / (dp[jj] - d)
-                        else:
-                            frac = 1.0
-                        dur[jj] = (iprev - 1 + frac) * h - tstart[jj]
-                        phase[jj] = 2
-            tmp = fip; fip = fis; fis = tmp
-            tmp = dp; dp = ds; ds = tmp
-            if i == n_steps + 1:
-                break
-            if i == 0:
-                for jj in range(nc):
-                    f0 = (kks[jj] * dp[jj] + ccs[jj] * dds[jj]) if ons[jj] else 0.0
-                    fout[jj] = f0
-                    praw[jj] = f0 if rigid else 0.0
-                    Pprev[jj] = f0
-            elif mono:
-                _fp_mono(nc, h, g, nclip, rigid, xh, vh, xf, vf, xho, vho, xfo, vfo, imh, mh,
-                         imf, kf, cf, Pe, kks, ccs, ons, dp, dds, redo, fout, praw)
-                # (3) recompute the step once with the other contact state (rare)
-                if _fp_count(nc, redo) > 0:
+            if i > 0:
+                if early and (i % 16 == 0) and k_next >= n_samp:
+                    tau = t_end - (i - 1) * h
+                    all_done = True
                     for jj in range(nc):
-                        if not redo[jj]:
-                            continue
-                        on = not ons[jj]
-                        kk = kks[jj]
-                        cc = ccs[jj]
-                        kon = kk if on else 0.0
-                        con = cc if on else 0.0
-                        xh0 = xh[jj]; vh0 = vh[jj]; xf0 = xf[jj]; vf0 = vf[jj]
-                        d = xh0 - xf0
-                        dd = vh0 - vf0
-                        F0 = kon * d + con * dd
-                        e = gnm * con + bnm * kon
-                        q = 0.0 if rigid else 1.0 / (Pe[jj] + e)
-                        ihh = 1.0 / (mh[jj] + e - e * e * q)
-                        ah0 = g - F0 * imh[jj]
-                        xht = xh0 + h * vh0 + bp * ah0
-                        vht = vh0 + gp * ah0
-                        af0 = (F0 - kf[jj] * xf0 - cf[jj] * vf0) * imf[jj]
-                        xft = xf0 + h * vf0 + bp * af0
-                        vft = vf0 + gp * af0
-                        Ft = kon * (xht - xft) + con * (vht - vft)
-                        rh = mh[jj] * g - Ft
-                        rf = Ft - kf[jj] * xft - cf[jj] * vft
-                        ahn = (rh + e * q * rf) * ihh
-                        afn = (rf + e * ahn) * q
-                        xh1 = xht + bnm * ahn; vh1 = vht + gnm * ahn
-                        xf1 = xft + bnm * afn; vf1 = vft + gnm * afn
-                        F1 = kk * (xh1 - xf1) + cc * (vh1 - vf1)
-                        fo = F1 if on else 0.0
-                        fout[jj] = fo
-                        praw[jj] = fo if rigid else kf[jj] * xf1 + cf[jj] * vf1
-                        xho[jj] = xh1; vho[jj] = vh1; xfo[jj] = xf1; vfo[jj] = vf1
-                # the new state was written to the spare arrays: swap them in
-                tmp = xh; xh = xho; xho = tmp
-                tmp = vh; vh = vho; vho = tmp
-                tmp = xf; xf = xfo; xfo = tmp
-                tmp = vf; vf = vfo; vfo = tmp
-            else:
-                _fp_stag(nc, h, g, nclip, rigid, xh, vh, xf, vf, imh, mh, imf, kf, cf, iP,
-                         kks, ccs, ons, dp, dds, Pprev, fout, praw)
-            # (4) peaks (vector loop) and samples (only at sample steps)
-            _fp_peaks(nc, ti, fout, praw, pkc, tpc, pkp, tpp, yprev)
+                        d = xh[jj] - xf[jj]
+                        if phase[jj] == 1 or d > 0.0 or pkc[jj] < 0.0:
+                            all_done = False
+                            break
+                        E2 = kf[jj] * xf[jj] * xf[jj] + mf[jj] * vf[jj] * vf[jj]
+                        amp = math.sqrt(E2 / kf[jj]) if not rigid else 0.0
+                        amp = amp * (1.0 + 1e-9) + 1e-300
+                        xend = xh[jj] + vh[jj] * tau + 0.5 * g * tau * tau
+                        if not (xh[jj] + amp < 0.0 and xend + amp < 0.0):
+                            all_done = False
+                            break
+                        if pbound[jj] * math.sqrt(E2) * (1.0 + 1e-9) >= pkp[jj]:
+                            all_done = False
+                            break
+                    if all_done:
+                        stopped = True
+                        break
+                # first-contact-phase tracking at index i-1 (rare: scalar loop)
+                if n_event > 0:
+                    _fp_track(nc, i - 1, h, clip, st, phase, tstart, dur, fis, ds, fip, dp)
+                # (fip, dp) <- state i-1; (fis, ds) receive the state of t_i
+                tmp = fip; fip = fis; fis = tmp
+                tmp = dp; dp = ds; ds = tmp
+                if mono:
+                    n_redo, n_event = _fp_mono2(
+                        nc, h, g, ti, nclip, rigid, xh, vh, xf, vf, xho, vho, xfo, vfo, CO,
+                        phase, st, dp, dds, fis, ds, praw, pkc, tpc, pkp, tpp)
+                    if n_redo > 0:
+                        # recompute the step once with the other contact state (rare)
+                        for jj in range(nc):
+                            if (st[jj] & _B_REDO) == 0:
+                                continue
+                            xh0 = xh[jj]; vh0 = vh[jj]; xf0 = xf[jj]; vf0 = vf[jj]
+                            d = xh0 - xf0
+                            dd = vh0 - vf0
+                            kk = k2[jj] if abs(d) > xbl[jj] else k1[jj]
+                            cc = c2[jj] if abs(dd) > vbl[jj] else c1[jj]
+                            on = (st[jj] & _B_ONP) == 0
+                            kon = kk if on else 0.0
+                            con = cc if on else 0.0
+                            F0 = kon * d + con * dd
+                            e = gnm * con + bnm * kon
+                            q = 0.0 if rigid else 1.0 / (Pe[jj] + e)
+                            ihh = 1.0 / (mh[jj] + e - e * e * q)
+                            ah0 = g - F0 * imh[jj]
+                            xht = xh0 + h * vh0 + bp * ah0
+                            vht = vh0 + gp * ah0
+                            af0 = (F0 - kf[jj] * xf0 - cf[jj] * vf0) * imf[jj]
+                            xft = xf0 + h * vf0 + bp * af0
+                            vft = vf0 + gp * af0
+                            Ft = kon * (xht - xft) + con * (vht - vft)
+                            rh = mh[jj] * g - Ft
+                            rf = Ft - kf[jj] * xft - cf[jj] * vft
+                            ahn = (rh + e * q * rf) * ihh
+                            afn = (rf + e * ahn) * q
+                            xh1 = xht + bnm * ahn; vh1 = vht + gnm * ahn
+                            xf1 = xft + bnm * afn; vf1 = vft + gnm * afn
+                            F1 = kk * (xh1 - xf1) + cc * (vh1 - vf1)
+                            fo = F1 if on else 0.0
+                            y = fo if rigid else kf[jj] * xf1 + cf[jj] * vf1
+                            praw[jj] = y
+                            if fo > pkc[jj]:
+                                pkc[jj] = fo
+                                tpc[jj] = ti
+                            if y > pkp[jj]:
+                                pkp[jj] = y
+                                tpp[jj] = ti
+                            xho[jj] = xh1; vho[jj] = vh1; xfo[jj] = xf1; vfo[jj] = vf1
+                            _fp_next_mode(jj, nclip, xh1, vh1, xf1, vf1, CO, phase, st, fis,
+                                          ds, dds, 0)
+                        n_event = _fp_count_bit(nc, st, _B_EV)
+                    # the new state was written to the spare arrays: swap them in
+                    tmp = xh; xh = xho; xho = tmp
+                    tmp = vh; vh = vho; vho = tmp
+                    tmp = xf; xf = xfo; xfo = tmp
+                    tmp = vf; vf = vfo; vfo = tmp
+                else:
+                    n_event = _fp_stag2(
+                        nc, h, g, ti, nclip, rigid, xh, vh, xf, vf, CO, phase, st, dp, dds, fis,
+                        ds, Pprev, praw, pkc, tpc, pkp, tpp)
+            # samples (only at sample steps)
             if k_next < n_samp and s_idx[k_next] == i:
                 for jj in range(nc):
                     kk2 = k_next
@@ -768,6 +847,9 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
                 while k_next < n_samp and s_idx[k_next] == i:
                     k_next += 1
             tmp = yprev; yprev = praw; praw = tmp
+        # contact tracking at t_n (the state after the last step), unless stopped early
+        if not stopped and n_event > 0:
+            _fp_track(nc, n_steps, h, clip, st, phase, tstart, dur, fis, ds, fip, dp)
         for jj in range(nc):
             j = j0 + jj
             out[_O_PKC, j] = pkc[jj]
@@ -852,7 +934,7 @@ def simulate_batch(params: Mapping[str, Any], /, *, body: str = "linear", surfac
                    coupling: str = "monolithic", dt: float = 1e-5, duration: float = 0.03,
                    sample_times=None, measured=None, return_samples: bool = False,
                    damper: str = "clip", contact: str = "kelvin_voigt", two_body: bool = False,
-                   sensor: bool = False, early_exit: bool = True, chunk: int = 128,
+                   sensor: bool = False, early_exit: bool = True, chunk: int = 256,
                    g: float = 9.81, fast: bool | None = None) -> BatchResult:
     """Simulate every parameter set of ``params`` (conventions of :mod:`.simulate`).
 
@@ -889,7 +971,8 @@ def simulate_batch(params: Mapping[str, Any], /, *, body: str = "linear", surfac
         Stop a chunk when provably no output can change (module docstring); results are
         identical either way.
     chunk : int
-        Sets per chunk (64-256 is good).
+        Sets per chunk (64-256; larger chunks amortise the per-step loop overhead,
+        smaller ones stop earlier when their sets have separated).
     g : float
         m/s^2.
     fast : bool, optional

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -84,6 +85,8 @@ def inputs(f: h5py.File, /, *, config: DiagnoseConfig | None = None) -> list[str
             for tid in _accepted(f):
                 paths += [f"trials/{tid}/peaks", f"trials/{tid}/raw/plate"]
     paths.append(f"tests/{_ident_test(f, config)}/represent")
+    # the identify optima are start points of the baseline fit
+    paths += ["identify/linear", "identify/bilinear"]
     return paths
 
 
@@ -164,7 +167,29 @@ def trial_data(f: h5py.File, trial_id: str, /, *, config: DiagnoseConfig) -> dg.
                            trial=trial_id, field="Fz")
     return dg.TrialData(trial_id, str(tr.info["manifest"].get("test", "")), height,
                         rel[win], fz[win] - tare, tA - t_imp, tB - t_imp, tD - t_imp,
-                        fz[base] - tare)
+                        fz[base] - tare, head_speed(tr, t_imp))
+
+
+def head_speed(trial: Any, impact_time: float, /, *, start: float = -0.08,
+               stop: float = -0.01, g: float = 9.81) -> float:
+    """Downward head speed at impact (m/s) from the head markers, NaN if not measurable.
+
+    The mean of LFHD and RFHD (lab z up, m) in ``[impact + start, impact + stop]`` (s) is
+    fitted by free fall ``z = a - v (t - t_imp) - g (t - t_imp)^2 / 2`` (least squares in a
+    and v; gravity known), so v is the speed the head has when it reaches the plate.
+    """
+    mk = trial.markers
+    if mk is None or "LFHD" not in mk.data or "RFHD" not in mk.data:
+        return float("nan")
+    t = np.asarray(mk.time, float) - impact_time
+    z = 0.5 * (np.asarray(mk["LFHD"], float)[:, 2] + np.asarray(mk["RFHD"], float)[:, 2])
+    m = (t >= start) & (t <= stop) & np.isfinite(z)
+    if np.sum(m) < 3:
+        return float("nan")
+    tt = t[m]
+    A = np.column_stack([np.ones(tt.size), -tt])
+    coef, *_ = np.linalg.lstsq(A, z[m] + 0.5 * g * tt ** 2, rcond=None)
+    return float(coef[1])
 
 
 def load_problem(f: h5py.File, /, *, config: DiagnoseConfig
@@ -235,6 +260,7 @@ def settings(config: DiagnoseConfig, *, rate: float = 1000.0) -> dg.Settings:
                        seed=config.seed, max_effects=config.max_effects, rate=rate,
                        max_shift=config.max_shift_s,
                        candidates=tuple(config.candidates), jobs=config.jobs,
+                       max_population=config.max_population, de_tol=config.de_tol,
                        effect_modules=tuple(config.effect_modules))
 
 
@@ -403,7 +429,6 @@ def format_verdict(summary: Mapping[str, Any], /) -> str:
              f"{'yes' if loc['height_trend']['amplitude_dependent'] else 'no'}",
              "",
              f"  {'effect':<20} {'gap before':>10} {'gap after':>10} {'shrink':>8}  note"]
-    sel = set(v["effects"])
     for e in summary["ranking"]:
         note = "selected" if (e["effect"] == (v["effects"][0] if v["effects"] else None)) \
             else ("" if e.get("status") == "fitted" else e.get("reason", ""))
@@ -419,10 +444,13 @@ def format_verdict(summary: Mapping[str, Any], /) -> str:
     else:
         lines.append("  verdict: no named effect explains the gap "
                      f"(it lies mostly in {v['where']['phase']}, {v['where']['band']} band)")
+    for ev in v.get("evidence", []):
+        lines.append(f"  evidence without a gap change: {ev['effect']} (impact speed "
+                     f"{100 * ev['speed_ratio']:.1f} +- {100 * ev['sem']:.1f} % of sqrt(2gh), "
+                     f"{ev['source']})")
     lines.append(f"  remaining gap {_f(v['remaining_gap'])} N = "
                  f"{_f(v['remaining_gap_to_noise'], '.1f')} x noise; stopped: "
                  f"{v['stopped_because']}")
-    del sel
     return "\n".join(lines)
 
 
@@ -430,6 +458,7 @@ def format_verdict(summary: Mapping[str, Any], /) -> str:
 def _save(fig: Any, path: Path) -> None:
     with arc.atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, format="png", dpi=110)
+        os.chmod(tmp, 0o644)  # a figure, not a secret (mkstemp creates 0600)
 
 
 def write_report(archive_path: str | Path, out: str | Path, /, *,
@@ -464,8 +493,9 @@ def write_report(archive_path: str | Path, out: str | Path, /, *,
         ax.set_xlabel("time after impact (ms)")
         ax.axhline(0, color="0.8", lw=0.5)
     axes[0][0].set_ylabel("plate force (N)")
-    axes[0][0].legend(fontsize=7)
-    fig.tight_layout()
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     p = out / f"diagnose_{baseline}_curves.png"
     _save(fig, p)
     plt.close(fig)

@@ -119,6 +119,7 @@ def run_case(case: Case, /, *, work: str | Path, config: cfgmod.Config | None = 
     s = diagnose.run(archive, config=cfg.diagnose, baseline=case.baseline, force=True)
     named = list(s["verdict"]["effects"])
     first = named[0] if named else NONE
+    evidence = [e["effect"] for e in s["verdict"].get("evidence", [])]
     if case.kind == "null":
         correct = not named
     else:
@@ -126,6 +127,9 @@ def run_case(case: Case, /, *, work: str | Path, config: cfgmod.Config | None = 
     out = {"kind": case.kind, "injected": case.label, "effects": list(case.effects),
            "strength": case.strength, "seed": case.seed, "baseline": case.baseline,
            "named": named, "first": first, "correct": bool(correct),
+           "evidence": evidence,
+           "correct_or_evidenced": bool(correct or (case.kind != "null" and first == NONE
+                                                    and set(evidence) & set(case.effects))),
            "all_found": bool(set(case.effects) <= set(named)) if case.effects else not named,
            "false_effects": [n for n in named if n not in case.effects],
            "gap_to_noise": s["gap"]["ratio_to_noise"],
@@ -195,6 +199,8 @@ def check(*, strengths: Sequence[str] = DEFAULT_STRENGTHS, seeds: int = 3,
         strength_value(s, effect="diagnose-check")
     cs = cases(strengths=strengths, seeds=seeds, effects=effects, pairs=pairs, null=null)
     cfg = config or cfgmod.Config()
+    if jobs > 1:  # the cases run in parallel: one process per diagnosis is enough
+        cfg = dataclasses.replace(cfg, diagnose=dataclasses.replace(cfg.diagnose, jobs=1))
     t0 = time.perf_counter()
     tmp = None
     if work is None:
@@ -204,7 +210,11 @@ def check(*, strengths: Sequence[str] = DEFAULT_STRENGTHS, seeds: int = 3,
         args = [(c, str(work), cfg, repetitions) for c in cs]
         results = []
         if jobs > 1:
-            with ProcessPoolExecutor(max_workers=jobs) as ex:
+            import multiprocessing as mp
+
+            # spawned: numba's OpenMP threading layer must not be forked once started
+            with ProcessPoolExecutor(max_workers=jobs,
+                                     mp_context=mp.get_context("spawn")) as ex:
                 for r in ex.map(_run_one, args):
                     results.append(r)
                     if progress:
@@ -230,6 +240,10 @@ def check(*, strengths: Sequence[str] = DEFAULT_STRENGTHS, seeds: int = 3,
                                                      if r["injected"] == e and
                                                      r["strength"] == s)
                                for e in labels for s in strengths},
+        "accuracy_with_evidence": {
+            s: {"n": sum(r["strength"] == s for r in singles),
+                "correct": sum(r["correct_or_evidenced"] for r in singles
+                               if r["strength"] == s)} for s in strengths},
         "null": {"n": sum(r["kind"] == "null" for r in results),
                  "false_effects": sum(len(r["false_effects"]) for r in results
                                       if r["kind"] == "null")},
@@ -258,6 +272,8 @@ def format_check(result: Mapping[str, Any], /) -> str:
     for s, a in result["accuracy"].items():
         acc = "-" if a["accuracy"] is None else f"{100 * a['accuracy']:.0f} %"
         lines.append(f"top-1 accuracy at strength {s}: {a['correct']}/{a['n']} = {acc}")
+    for s, a in result.get("accuracy_with_evidence", {}).items():
+        lines.append(f"  counting direct (marker) evidence too: {a['correct']}/{a['n']}")
     nl = result["null"]
     lines.append(f"null case: {nl['false_effects']} false effect(s) in {nl['n']} session(s)")
     pr = result["pairs"]["first_in_pair"]

@@ -514,6 +514,22 @@ def _test_height(f: h5py.File, test: str) -> float | None:
     return None
 
 
+def validation_tables(s: Mapping[str, Any], /) -> str:
+    """The validate summary as tables: one row per (test, model) with its scalar errors,
+    then everything else (ranges over the heights, settings)."""
+    rows = []
+    for test, t in (s.get("per_test") or {}).items():
+        if not isinstance(t, Mapping):
+            continue
+        for model, m in (t.get("models") or {}).items():
+            if isinstance(m, Mapping):
+                rows.append({"test": test, "trial": t.get("trial"), "model": model,
+                             "measured peak (N)": t.get("measured_peak_poly_n"),
+                             **{k: v for k, v in m.items() if not isinstance(v, Mapping)}})
+    rest = {k: v for k, v in s.items() if k != "per_test"}
+    return (table(rows) if rows else "") + kv_table(rest)
+
+
 def _section_validate(archive_path: Path, f: h5py.File, figs: Figures,
                       rows: list[dict[str, Any]]) -> str:
     from . import export
@@ -533,7 +549,7 @@ def _section_validate(archive_path: Path, f: h5py.File, figs: Figures,
             "fig8_displacements.png": "Fig. 8: displacements of the child and plate DOFs."})
     if owned:
         return "".join(out) + owned + "<h3>Validation errors (validate stage)</h3>" + \
-            kv_table(s)
+            validation_tables(s)
     out.append(not_run("validate") + "<p>Below: the identified models simulated here on "
                "every drop height, as a preview.</p>")
     tests = [t for t in sorted(f["tests"]) if "represent" in f["tests"][t]] \

@@ -15,9 +15,10 @@
 3. The first difference is named (stage, archive path, attribute or dataset, both values)
    and the check fails.
 
-Comparison rules. Attributes that are times of the run (:data:`VOLATILE`: completion and
-creation times, durations in seconds, the command line, the scheduler used) are ignored,
-also inside JSON attributes. Everything else is compared:
+Comparison rules. Attributes that describe the run (:func:`volatile`: completion and
+creation times, durations of the computation ``seconds``/``*_seconds``, the command line,
+the scheduler, the git commit) are ignored, also inside JSON attributes. Everything else is
+compared (a difference inside a JSON attribute is named by its path):
 
 * **exactly** (same bytes for strings, same values and NaN positions for arrays) for the
   deterministic stages ``ingest``, ``screen``, ``peaks``, ``represent``;
@@ -50,13 +51,35 @@ from ..errors import ArchiveError
 from ..io import archive as arc
 
 #: Attribute names (and JSON keys) that describe the run, not its result.
-VOLATILE = frozenset({"completed_utc", "created_utc", "seconds", "total_seconds", "command",
-                      "scheduler", "elapsed_s", "wall_s", "time_utc", "provenance"})
+VOLATILE = frozenset({"completed_utc", "created_utc", "seconds", "command", "scheduler",
+                      "elapsed_s", "wall_s", "time_utc", "provenance", "git_commit"})
+
+
+def volatile(key: str, /) -> bool:
+    """True for a key describing the run, not its result: :data:`VOLATILE` or a duration
+    of the computation (``*_seconds``), also as a ``<key>__json`` attribute."""
+    key = key[:-6] if key.endswith("__json") else key
+    return key in VOLATILE or key.endswith("_seconds")
 EXACT = ("ingest", "screen", "peaks", "represent")
 RTOL, ATOL = 1e-9, 1e-12
 #: Pipeline order of the stages (a record name is a stage name or ``<stage>_<variant>``).
 ORDER = ("ingest", "screen", "peaks", "represent", "identify", "validate", "diagnose",
          "floors")
+
+
+#: Order of a stage's variants where one needs another (bilinear starts from linear).
+VARIANTS = ("linear", "bilinear", "rigid")
+
+
+def _variant_rank(record: str) -> int:
+    variant = record.split("_", 1)[1] if "_" in record else ""
+    return VARIANTS.index(variant) if variant in VARIANTS else len(VARIANTS)
+
+
+def record_order(records: Any, /) -> list[str]:
+    """Stage record names in the order they must be re-derived (unknown ones left out)."""
+    return sorted((r for r in records if stage_of(r)),
+                  key=lambda r: (ORDER.index(stage_of(r)), _variant_rank(r), r))
 
 
 def stage_of(record: str, /) -> str | None:
@@ -89,7 +112,7 @@ def outputs(f: h5py.File, record: str, /) -> list[str]:
 # --------------------------------------------------------------------------- comparison
 def _clean(x: Any) -> Any:
     if isinstance(x, Mapping):
-        return {k: _clean(v) for k, v in x.items() if k not in VOLATILE}
+        return {k: _clean(v) for k, v in x.items() if not volatile(k)}
     if isinstance(x, list):
         return [_clean(v) for v in x]
     return x
@@ -109,25 +132,56 @@ def _attr_value(name: str, v: Any) -> Any:
     return v
 
 
-def _close(a: Any, b: Any, exact: bool) -> bool:
+def _diff(a: Any, b: Any, exact: bool, path: str = "") -> str | None:
+    """Where two (JSON-like) values first differ, as a path (``""`` at the top), or None."""
     if isinstance(a, Mapping) and isinstance(b, Mapping):
-        return a.keys() == b.keys() and all(_close(a[k], b[k], exact) for k in a)
+        if a.keys() != b.keys():
+            return f"{path or '.'} keys {sorted(set(a) ^ set(b))}"
+        for k in a:
+            d = _diff(a[k], b[k], exact, f"{path}.{k}")
+            if d is not None:
+                return d
+        return None
     if isinstance(a, (list, tuple, np.ndarray)) and isinstance(b, (list, tuple, np.ndarray)):
         try:
             aa, bb = np.asarray(a), np.asarray(b)
         except ValueError:
             aa = bb = None
         if aa is not None and aa.dtype.kind in "fiub" and bb.dtype.kind in "fiub":
-            return aa.shape == bb.shape and _arrays_close(aa, bb, exact)
-        return len(a) == len(b) and all(_close(x, y, exact) for x, y in zip(a, b))
+            return None if aa.shape == bb.shape and _arrays_close(aa, bb, exact) else path
+        if len(a) != len(b):
+            return f"{path} length"
+        for i, (x, y) in enumerate(zip(a, b)):
+            d = _diff(x, y, exact, f"{path}[{i}]")
+            if d is not None:
+                return d
+        return None
     if isinstance(a, bool) or isinstance(b, bool):
-        return a == b
+        return None if a == b else path
     if isinstance(a, (int, float)) and isinstance(b, (int, float)):
         if exact:
-            return (a == b) or (isinstance(a, float) and isinstance(b, float)
+            same = (a == b) or (isinstance(a, float) and isinstance(b, float)
                                 and math.isnan(a) and math.isnan(b))
-        return bool(_arrays_close(np.asarray(float(a)), np.asarray(float(b)), exact))
-    return a == b
+        else:
+            same = _arrays_close(np.asarray(float(a)), np.asarray(float(b)), exact)
+        return None if same else path
+    return None if a == b else path
+
+
+def _close(a: Any, b: Any, exact: bool) -> bool:
+    return _diff(a, b, exact) is None
+
+
+def _at(v: Any, path: str) -> Any:
+    """The value of a JSON-like object at a :func:`_diff` path (for messages)."""
+    import re
+
+    for part in re.findall(r"\.([^.\[]+)|\[(\d+)\]", path):
+        try:
+            v = v[part[0]] if part[0] else v[int(part[1])]
+        except (KeyError, IndexError, TypeError):
+            return v
+    return v
 
 
 def _arrays_close(a: np.ndarray, b: np.ndarray, exact: bool) -> bool:
@@ -155,15 +209,18 @@ def compare(stored: h5py.Group | h5py.Dataset, derived: h5py.Group | h5py.Datase
     tolerances. ``attrs_only`` compares the object's own attributes, not its members.
     """
     name = stored.name
-    a_keys = {k for k in stored.attrs if k not in VOLATILE and k[:-6] not in VOLATILE}
-    b_keys = {k for k in derived.attrs if k not in VOLATILE and k[:-6] not in VOLATILE}
+    a_keys = {k for k in stored.attrs if not volatile(k)}
+    b_keys = {k for k in derived.attrs if not volatile(k)}
     if a_keys != b_keys:
         return (f"{name}: attributes differ: only stored {sorted(a_keys - b_keys)}, only "
                 f"re-derived {sorted(b_keys - a_keys)}")
     for k in sorted(a_keys):
         va, vb = _attr_value(k, stored.attrs[k]), _attr_value(k, derived.attrs[k])
-        if not _close(va, vb, exact):
-            return f"{name} attr {k}: stored {_short(va)}, re-derived {_short(vb)}"
+        where = _diff(va, vb, exact)
+        if where is not None:
+            at = f" at {where}" if where else ""
+            return (f"{name} attr {k}{at}: stored {_short(_at(va, where))}, re-derived "
+                    f"{_short(_at(vb, where))}")
     if attrs_only:
         return None
     if isinstance(stored, h5py.Dataset) or isinstance(derived, h5py.Dataset):
@@ -279,8 +336,7 @@ def run(archive_path: str | Path, /, *, session: str | Path | None = None,
     if "ingest" not in records:
         raise ArchiveError("archive has no ingest record (/stages/ingest): nothing to "
                            "re-derive from", file=str(archive_path))
-    order = sorted((r for r in records if stage_of(r)),
-                   key=lambda r: (ORDER.index(stage_of(r)), r))
+    order = record_order(records)
     entries: list[dict[str, Any]] = []
     tmp = Path(tempfile.mkdtemp(prefix="verify-", dir=workdir))
     try:
@@ -369,4 +425,5 @@ def text(result: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["run", "compare", "outputs", "stage_of", "recorded_session", "text", "VOLATILE"]
+__all__ = ["run", "compare", "outputs", "stage_of", "recorded_session", "text", "VOLATILE",
+           "volatile"]

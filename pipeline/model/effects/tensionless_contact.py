@@ -7,6 +7,12 @@ early). In a Hunt-Crossley contact the damping grows with the compression,
 contact cannot pull. One extra parameter: the reference compression ``delta_ref`` as a
 fraction of the current model's peak compression ``x_max`` (the kernel's ``hc_delta_ref``
 in m); the child's damping ``c`` is refitted with it.
+
+The kernel's law is the pure Hunt-Crossley one, so this effect does not *nest* the
+Kelvin-Voigt model (no parameter value gives back the damper's force jump at first
+contact): on data without the effect it fits worse, and a weak, partial effect (damping
+only partly proportional to the compression) is not representable. A blended law
+``c ((1 - s) + s delta / delta_ref)`` in the kernel would make it nested.
 """
 
 from __future__ import annotations
