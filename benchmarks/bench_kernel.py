@@ -40,7 +40,6 @@ SAMPLE_T = np.linspace(0.005, 0.015, 11)
 
 def reference_params(n: int, seed: int = 0) -> dict:
     """The reference problem's parameters, n sets jittered by up to +-5 %."""
-    from pipeline.model.bodies import modal_to_kc
     from pipeline.model.surfaces import force_plate
 
     rng = np.random.default_rng(seed)

@@ -321,22 +321,27 @@ def stage_is_current(f: h5py.File, stage: str, *, config: Mapping[str, Any],
 
 
 #: Attributes describing a run rather than content: left out of :func:`group_hash`, so that
-#: input hashes do not change when an identical result is written again at another time.
-RUN_ATTRS = frozenset({"completed_utc", "provenance"})
+#: input hashes do not change when an identical result is written again at another time
+#: (also every attribute ``seconds`` or ``*_seconds``: how long a computation took).
+RUN_ATTRS = frozenset({"completed_utc", "provenance", "seconds", "git_commit"})
+
+
+def _run_attr(name: str) -> bool:
+    return name in RUN_ATTRS or name.endswith("_seconds")
 
 
 def group_hash(g: h5py.Group) -> str:
     """Content hash of every dataset and attribute under ``g`` (deterministic order).
 
     The run-metadata attributes :data:`RUN_ATTRS` (completion time, provenance: command
-    line, creation time) are left out.
+    line, creation time; durations ``seconds``/``*_seconds``; the git commit) are left out.
     """
     h = hashlib.sha256()
 
     def visit(obj: h5py.Group | h5py.Dataset, name: str) -> None:
         h.update(name.encode())
         for k in sorted(obj.attrs):
-            if k in RUN_ATTRS:
+            if _run_attr(k):
                 continue
             h.update(k.encode())
             h.update(repr(obj.attrs[k]).encode())

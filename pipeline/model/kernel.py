@@ -660,14 +660,6 @@ def _fp_count_bit(nc, st, bit):
     return s
 
 
-@njit(cache=True, error_model="numpy")
-def _fp_count(nc, flags):
-    s = 0
-    for jj in range(nc):
-        s += 1 if flags[jj] else 0
-    return s
-
-
 @njit(cache=True, parallel=True, error_model="numpy")
 def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples, chunk):
     """Fast path for the one-body child, Kelvin-Voigt contact, no sensor (linear or
@@ -729,7 +721,6 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
         phase = np.zeros(nc, np.int64); tstart = np.zeros(nc); dur = np.zeros(nc)
         fip = np.zeros(nc); dp = np.zeros(nc); fis = np.zeros(nc); ds = np.zeros(nc)
         dds = np.zeros(nc)
-        event = np.zeros(nc, np.bool_)
         rss = np.zeros(nc)
         for jj in range(nc):
             vh[jj] = par[_V0, j0 + jj]

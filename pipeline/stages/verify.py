@@ -10,8 +10,9 @@
 2. **Every later stage** that has a record in ``/stages`` is run again on the temporary
    archive, in pipeline order, by the same ``run()`` function, with the configuration
    stored in its record (so seeds and every option are the recorded ones) and
-   ``force=True``. Its groups are compared with the stored ones, and so are the records'
-   configuration and input hash.
+   ``force=True``. Its groups are compared with the stored ones, and so is the record's
+   configuration; a differing input hash is reported as a note (it covers exact bytes,
+   while a stage before may agree only within its tolerance).
 3. The first difference is named (stage, archive path, attribute or dataset, both values)
    and the check fails.
 
@@ -388,13 +389,16 @@ def _compare_stage(stored_path: Path, derived_path: Path, rec: str, *, exact: bo
         ra, rb = arc.stage_record(a, rec), arc.stage_record(b, rec)
         if rb is None:
             return {"status": "differs", "difference": f"re-run wrote no record /stages/{rec}"}
-        for key in ("config", "input_hash"):
-            va, vb = ra.get(key), rb.get(key)
-            if key == "config":
-                va, vb = _clean(json.loads(va or "{}")), _clean(json.loads(vb or "{}"))
-            if va != vb:
-                return {"status": "differs", "difference": f"/stages/{rec} {key}: stored "
-                        f"{_short(va)}, re-derived {_short(vb)}"}
+        va, vb = _clean(json.loads(ra.get("config") or "{}")), \
+            _clean(json.loads(rb.get("config") or "{}"))
+        if va != vb:
+            return {"status": "differs", "difference": f"/stages/{rec} config: stored "
+                    f"{_short(va)}, re-derived {_short(vb)}"}
+        # The input hash covers the exact bytes of the inputs: after a stage compared equal
+        # within its tolerance, a later input hash may differ while the inputs agree. So it
+        # is reported, and the stage is judged by its outputs.
+        note = None if ra.get("input_hash") == rb.get("input_hash") else \
+            "input hash differs (inputs equal within the stated tolerances)"
         paths = outputs(a, rec)
         for p in paths:
             p, _, only = p.partition("@")
@@ -406,7 +410,7 @@ def _compare_stage(stored_path: Path, derived_path: Path, rec: str, *, exact: bo
         extra = [p for p in (q.partition("@")[0] for q in outputs(b, rec)) if p not in a]
         if extra:
             return {"status": "differs", "difference": f"/{extra[0]} only in the re-derived"}
-    return {"status": "same", "difference": None, "compared": len(paths)}
+    return {"status": "same", "difference": None, "compared": len(paths), "note": note}
 
 
 def text(result: Mapping[str, Any]) -> str:
@@ -416,7 +420,8 @@ def text(result: Mapping[str, Any]) -> str:
                 " (from the stored raw data)")]
     for e in result["stages"]:
         lines.append(f"  {e['record']:<20} {e['status']:<17} {e['comparison']}"
-                     + (f"\n      {e['difference']}" if e.get("difference") else ""))
+                     + (f"\n      {e['difference']}" if e.get("difference") else "")
+                     + (f"\n      note: {e['note']}" if e.get("note") else ""))
     p = result["provenance"]
     lines.append(f"  archive made by pipeline {p['stored_package_version']} (git "
                  f"{p['stored_git_commit']}); now {p['current_package_version']} (git "
