@@ -17,6 +17,7 @@ help:
 	@echo "make run    - set up and run the whole pipeline on $(SESSION) into $(OUT)/"
 	@echo "make test   - set up and run the tests"
 	@echo "make bench  - run the benchmarks, print JSON"
+	@echo "make check-diagnosis - injection-recovery proof of pipeline diagnose (~20 min)"
 	@echo "make run SESSION=path OUT=path [CONFIG=file] - any session; make stage-<name> - one stage"
 	@echo "make verify - re-derive $(OUT)/archive.h5 from the raw inputs and compare"
 
@@ -40,7 +41,7 @@ sample-data: $(STAMP)
 # Injection-recovery proof of `pipeline diagnose` (every effect x weak/clear x 3 seeds, the
 # null case, pairs): prints the confusion matrix and the accuracies.
 check-diagnosis: $(STAMP)
-	PIPELINE_PROGRESS=0 $(BIN)/pipeline diagnose-check --seeds 3 --strengths weak,clear
+	PIPELINE_PROGRESS=0 $(BIN)/pipeline diagnose-check --seeds 3 --strengths weak,clear --jobs 2
 
 clean:
 	rm -rf $(OUT)
