@@ -107,3 +107,8 @@ $(STAMPS)/report: $(STAMPS)/validate $(STAMPS)/diagnose $(STAMPS)/floors $(call 
 
 verify: $(STAMPS)/report
 	$(PIPELINE) verify $(OUT)/archive.h5
+
+# docs/reproduction.md from the sample run's archives (generated numbers, not typed).
+.PHONY: reproduction
+reproduction: run
+	$(PIPELINE) reproduction $(OUT)/archive.h5 --floors $(OUT)/floors.h5 --out docs/reproduction.md

@@ -530,3 +530,19 @@ def diagnose_check_cmd(
                       config=cfgmod.load(config), repetitions=_parse_repetitions(repetitions),
                       jobs=jobs, progress=tell)
     emit(result, as_json=as_json, text=dc.format_check)
+
+
+# --------------------------------------------------------------------------- reproduction
+@app.command("reproduction")
+@guarded
+def reproduction_cmd(
+        archive: Path = typer.Argument(..., help="Session archive after `pipeline run`."),
+        floors_archive: Path = typer.Option(Path("out/floors.h5"), "--floors",
+                                            help="The floors study archive."),
+        out: Path = typer.Option(Path("docs/reproduction.md"), "--out",
+                                 help="Markdown file to write.")) -> None:
+    """Write the reproduction report: this project's numbers beside the paper's."""
+    from .stages import reproduction
+
+    path = reproduction.write(archive, out, floors_archive=floors_archive)
+    typer.echo(f"wrote {path}")

@@ -119,29 +119,6 @@ class Settings:
 
 
 # --------------------------------------------------------------------------- simulation
-SERIAL_BELOW = 1024
-"""Kernel calls with fewer parameter sets than this run on one numba thread: for small
-batches the parallel region's start-up and synchronisation cost (milliseconds on a busy
-2-core machine) exceeds the simulation itself (a fraction of a millisecond)."""
-
-
-def _batch(n_sets: int, /, **kwargs: Any) -> Any:
-    """``kernel.simulate_batch`` with the thread count chosen for the batch size."""
-    import numba
-
-    from . import kernel
-
-    params = kwargs.pop("params")
-    if n_sets >= SERIAL_BELOW:
-        return kernel.simulate_batch(params, **kwargs)
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
-        return kernel.simulate_batch(params, **kwargs)
-    finally:
-        numba.set_num_threads(old)
-
-
 class Simulator:
     """Plate force of one model at measured samples, on the batched kernel.
 
@@ -171,6 +148,8 @@ class Simulator:
         step grid and interpolated linearly at the shifted instants (what the kernel's
         own sampling does).
         """
+        from . import kernel
+
         x = np.atleast_2d(x)
         nx = x.shape[0]
         tau = np.zeros(nx) if shift is None else np.broadcast_to(np.asarray(shift, float),
@@ -184,9 +163,9 @@ class Simulator:
         p = self._params(np.tile(x, (len(trials), 1)),
                          np.repeat([tr.height for tr in trials], nx))
         self.n_sims += nx * len(trials)
-        out = _batch(nx * len(trials), params=p, coupling=self.settings.coupling, dt=h,
-                     duration=float(grid[-1]) + h, sample_times=grid, return_samples=True,
-                     g=self.settings.g, **self.flags)
+        out = kernel.simulate_batch(p, coupling=self.settings.coupling, dt=h,
+                                    duration=float(grid[-1]) + h, sample_times=grid,
+                                    return_samples=True, g=self.settings.g, **self.flags)
         S = np.asarray(out.samples, dtype=float)
         tot = np.zeros(nx)
         rows = np.arange(nx)[:, None]
@@ -208,6 +187,8 @@ class Simulator:
         velocity), sampled on the kernel's step grid; the kernel's own sampling is linear
         interpolation between steps, so interpolating the step values is identical.
         """
+        from . import kernel
+
         if not trials:
             return []
         h = self.settings.dt
@@ -221,9 +202,9 @@ class Simulator:
         p = self._params(np.repeat(x, len(trials), axis=0),
                          np.array([tr.height for tr in trials]))
         self.n_sims += len(trials)
-        out = _batch(len(trials), params=p, coupling=self.settings.coupling, dt=h,
-                     duration=float(grid[-1]) + h, sample_times=grid, return_samples=True,
-                     g=self.settings.g, **self.flags)
+        out = kernel.simulate_batch(p, coupling=self.settings.coupling, dt=h,
+                                    duration=float(grid[-1]) + h, sample_times=grid,
+                                    return_samples=True, g=self.settings.g, **self.flags)
         preds = []
         smax = self.settings.max_shift
         for j, tr in enumerate(trials):

@@ -53,13 +53,14 @@ check that results equal the full-length run exactly.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Iterator, Mapping
 
 import llvmlite.binding as _llvm
 import numpy as np
-from numba import njit, prange
+from numba import get_num_threads, njit, prange, set_num_threads
 
 from ..errors import ModelError
 from . import newmark
@@ -78,6 +79,13 @@ PARAMS: dict[str, float | None] = {
     "sensor_cutoff_hz": None, "torso_mass": None, "neck_stiffness": None,
     "neck_damping": 0.0, "hc_delta_ref": None,
 }
+
+#: Batches with fewer parameter sets than this run on one numba thread. For small batches
+#: (a Nelder-Mead point, one differential-evolution generation: a few 256-set chunks) the
+#: parallel region's thread-pool wake-up and synchronisation cost (measured ~6-15 ms per
+#: call on a loaded 2-core machine) exceeds the simulation itself (~0.3 ms). Results do
+#: not depend on it: the chunks are fixed by ``chunk`` alone, never by the thread count.
+SERIAL_BELOW = 1024
 
 # Rows of the packed per-set input array.
 (_MH, _K1, _C1, _V0, _MF, _KF, _CF, _XBL, _VBL, _AK, _AC, _FC, _MT, _KN, _CN, _HCR) = range(16)
@@ -106,6 +114,25 @@ class BatchResult:
     contact_duration: np.ndarray
     rss: np.ndarray | None = None
     samples: np.ndarray | None = None
+
+
+@contextlib.contextmanager
+def _threads_for(n_sets: int, /) -> Iterator[None]:
+    """One numba thread for the block if ``n_sets < SERIAL_BELOW``, else unchanged.
+
+    numba's thread count is thread-local, so this does not affect kernel calls from other
+    threads (callers that share a process between threads still serialise their calls).
+    The previous count is restored even if the kernel raises.
+    """
+    if n_sets >= SERIAL_BELOW:
+        yield
+        return
+    old = get_num_threads()
+    set_num_threads(1)
+    try:
+        yield
+    finally:
+        set_num_threads(old)
 
 
 @njit(cache=True, inline="always")
@@ -963,7 +990,8 @@ def simulate_batch(params: Mapping[str, Any], /, *, body: str = "linear", surfac
         identical either way.
     chunk : int
         Sets per chunk (64-256; larger chunks amortise the per-step loop overhead,
-        smaller ones stop earlier when their sets have separated).
+        smaller ones stop earlier when their sets have separated). Batches of fewer than
+        :data:`SERIAL_BELOW` sets run on one numba thread (same results, less overhead).
     g : float
         m/s^2.
     fast : bool, optional
@@ -1055,11 +1083,12 @@ def simulate_batch(params: Mapping[str, Any], /, *, body: str = "linear", surfac
                              field="fast")
         ffl = np.array([rigid, coupling == "monolithic", damper == "clip", bool(early_exit),
                         bool(return_samples), have_meas], dtype=np.int64)
-        _run_fast(par, ffl, h, float(g), n_steps, s_idx.astype(np.int64), s_a, s_b, meas, out,
-                  samples, chunk)
+        run, run_flags = _run_fast, ffl
     else:
-        _run(par, flags, h, float(g), n_steps, s_idx.astype(np.int64), s_a, s_b, meas, out,
-             samples, chunk)
+        run, run_flags = _run, flags
+    with _threads_for(n):
+        run(par, run_flags, h, float(g), n_steps, s_idx.astype(np.int64), s_a, s_b, meas, out,
+            samples, chunk)
     return BatchResult(peak_child_force=out[_O_PKC].copy(), peak_plate_force=out[_O_PKP].copy(),
                        t_peak_child=out[_O_TPC].copy(), t_peak_plate=out[_O_TPP].copy(),
                        contact_duration=out[_O_DUR].copy(),

@@ -59,7 +59,6 @@ from ._common import hash_groups, skip_if_current
 
 MODELS = ("linear", "bilinear")
 _KERNEL_LOCK = threading.Lock()
-_SMALL_BATCH = 512
 
 
 # --------------------------------------------------------------------------- the cost on the kernel
@@ -123,24 +122,13 @@ class KernelCost:
             p[k] = np.full(n, float(v))
         # Several threads of one process (a threaded dask worker) must not enter the
         # parallel kernel at once: numba's threading layers are not all re-entrant.
-        # Small batches (a Nelder-Mead point, one DE generation: at most a few of the
-        # kernel's 128-set chunks) run on one thread: waking the thread pool costs more
-        # than it gains (measured ~6 ms per call on a loaded 2-core machine vs 0.2 ms).
-        # The setting is thread-local in numba and does not change any result.
-        import numba
-
-        n_threads = numba.get_num_threads()
+        # (Small batches run on one numba thread: kernel.SERIAL_BELOW.)
         with _KERNEL_LOCK:
-            if n <= _SMALL_BATCH:
-                numba.set_num_threads(1)
-            try:
-                return kernel.simulate_batch(p, body=self.body, surface="plate",
-                                             coupling=self.coupling, dt=self.dt,
-                                             duration=float(st.max()) + 3 * self.dt,
-                                             sample_times=st, measured=self.measured,
-                                             return_samples=return_samples, g=self.g)
-            finally:
-                numba.set_num_threads(n_threads)
+            return kernel.simulate_batch(p, body=self.body, surface="plate",
+                                         coupling=self.coupling, dt=self.dt,
+                                         duration=float(st.max()) + 3 * self.dt,
+                                         sample_times=st, measured=self.measured,
+                                         return_samples=return_samples, g=self.g)
 
 
 def _scalar_cost(cost: KernelCost, space: ident.ParameterSpace, *, with_offset: bool):
