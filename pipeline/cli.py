@@ -71,8 +71,8 @@ def _version(value: bool) -> None:
 
 
 @app.callback()
-def main(version: Optional[bool] = typer.Option(None, "--version", callback=_version,
-                                                 is_eager=True, help="Print the version.")) -> None:
+def main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="Print the version.")) -> None:
     """Impact biomechanics pipeline (Shahabpoor & Pavic 2017)."""
 
 

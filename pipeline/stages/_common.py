@@ -15,6 +15,7 @@ from typing import Any, Mapping
 
 import h5py
 
+from ..errors import ArchiveError
 from ..io import archive as arc
 
 
@@ -30,3 +31,46 @@ def skip_if_current(f: h5py.File, stage: str, *, config: Mapping[str, Any],
                     input_hash: str, force: bool) -> bool:
     """True if the stage can be skipped: same config, same inputs, not forced."""
     return (not force) and arc.stage_is_current(f, stage, config=config, input_hash=input_hash)
+
+
+def require_stage(f: h5py.File, stage: str, /, *, file: str, first: bool = False) -> dict:
+    """The stage record of ``stage`` (see :func:`pipeline.io.archive.stage_record`).
+
+    Parameters
+    ----------
+    f : h5py.File
+        The open archive.
+    stage : str
+        Stage name (also its CLI command).
+    file : str
+        Archive path named in the error.
+    first : bool
+        The caller needs ``stage`` as its input: the message says to run it first.
+
+    Raises
+    ------
+    ArchiveError
+        If ``stage`` has not run (field ``stages/<stage>``).
+    """
+    rec = arc.stage_record(f, stage)
+    if rec is None:
+        raise ArchiveError(f"{stage} has not run (run `pipeline {stage}`"
+                           f"{' first' if first else ''})", file=file, field=f"stages/{stage}")
+    return rec
+
+
+def accepted_ids(f: h5py.File, /) -> list[str]:
+    """Ids of read trials whose screen verdict is 'accepted' (manifest order).
+
+    Raises
+    ------
+    ArchiveError
+        If screen has not run.
+    """
+    require_stage(f, "screen", file=f.filename, first=True)
+    out = []
+    for tid in arc.trial_ids(f, status="read"):
+        g = f["trials"][tid]
+        if "screen" in g and bool(g["screen"].attrs.get("accepted", False)):
+            out.append(tid)
+    return out

@@ -62,18 +62,6 @@ def _ident_test(f: h5py.File, config: DiagnoseConfig) -> str:
     return IdentifyConfig().identification_test
 
 
-def _accepted(f: h5py.File) -> list[str]:
-    if arc.stage_record(f, "screen") is None:
-        raise ArchiveError("screen has not run (run `pipeline screen` first)", file=f.filename,
-                           field="stages/screen")
-    out = []
-    for tid in arc.trial_ids(f, status="read"):
-        g = f["trials"][tid]
-        if "screen" in g and bool(g["screen"].attrs.get("accepted", False)):
-            out.append(tid)
-    return out
-
-
 def inputs(f: h5py.File, /, *, config: DiagnoseConfig | None = None) -> list[str]:
     """Archive paths this stage reads (for the input hash)."""
     config = config or DiagnoseConfig()
@@ -82,7 +70,7 @@ def inputs(f: h5py.File, /, *, config: DiagnoseConfig | None = None) -> list[str
         for tid in arc.trial_ids(f, status="read"):
             paths.append(f"trials/{tid}/screen")
         if arc.stage_record(f, "screen") is not None:
-            for tid in _accepted(f):
+            for tid in _common.accepted_ids(f):
                 paths += [f"trials/{tid}/peaks", f"trials/{tid}/raw/plate"]
     paths.append(f"tests/{_ident_test(f, config)}/represent")
     # the identify optima are start points of the baseline fit
@@ -217,7 +205,7 @@ def load_problem(f: h5py.File, /, *, config: DiagnoseConfig
     rep_id = str(rg.get("representative"))
     dist = rg.get("distances") or {}
     trials, excluded = [], []
-    for tid in _accepted(f):
+    for tid in _common.accepted_ids(f):
         try:
             trials.append(trial_data(f, tid, config=config))
         except ArchiveError as exc:

@@ -37,28 +37,10 @@ from ..io import archive as arc
 from ..progress import progress
 from . import _common
 from . import _signal as sig
+from ._common import accepted_ids
 from .screen import plate_constants
 
 STAGE = "peaks"
-
-
-def accepted_ids(f: h5py.File) -> list[str]:
-    """Ids of read trials whose screen verdict is 'accepted' (manifest order).
-
-    Raises
-    ------
-    ArchiveError
-        If screen has not run.
-    """
-    if arc.stage_record(f, "screen") is None:
-        raise ArchiveError("screen has not run (run `pipeline screen` first)", file=f.filename,
-                           field="stages/screen")
-    out = []
-    for tid in arc.trial_ids(f, status="read"):
-        g = f["trials"][tid]
-        if "screen" in g and bool(g["screen"].attrs.get("accepted", False)):
-            out.append(tid)
-    return out
 
 
 def inputs(f: h5py.File) -> list[str]:
@@ -204,9 +186,7 @@ def summary(archive: str | Path, /) -> dict[str, Any]:
         If the stage has not run.
     """
     with arc.open_read(archive) as f:
-        if arc.stage_record(f, STAGE) is None:
-            raise ArchiveError("peaks has not run (run `pipeline peaks`)", file=str(archive),
-                               field="stages/peaks")
+        _common.require_stage(f, STAGE, file=str(archive))
         rows = []
         for tid in arc.trial_ids(f, status="read"):
             g = f["trials"][tid]

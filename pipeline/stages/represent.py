@@ -31,7 +31,7 @@ from ..io import archive as arc
 from ..progress import progress
 from . import _common
 from . import _signal as sig
-from .peaks import accepted_ids
+from ._common import accepted_ids
 
 STAGE = "represent"
 
@@ -139,9 +139,7 @@ def summary(archive: str | Path, /) -> dict[str, Any]:
         If the stage has not run.
     """
     with arc.open_read(archive) as f:
-        if arc.stage_record(f, STAGE) is None:
-            raise ArchiveError("represent has not run (run `pipeline represent`)",
-                               file=str(archive), field="stages/represent")
+        _common.require_stage(f, STAGE, file=str(archive))
         out = {}
         for test in sorted(f["tests"]) if "tests" in f else []:
             if STAGE not in f["tests"][test]:

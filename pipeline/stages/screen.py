@@ -294,9 +294,7 @@ def summary(archive: str | Path, /) -> dict[str, Any]:
         If the stage has not run.
     """
     with arc.open_read(archive) as f:
-        if arc.stage_record(f, STAGE) is None:
-            raise ArchiveError("screen has not run (run `pipeline screen`)", file=str(archive),
-                               field="stages/screen")
+        _common.require_stage(f, STAGE, file=str(archive))
         rows, counts, why = [], {v: 0 for v in VERDICTS}, {}
         failed = 0
         for tid in arc.trial_ids(f, status=None):
