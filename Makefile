@@ -68,7 +68,7 @@ stage_cmd = $(PIPELINE) run $(SESSION) --out $(OUT) --only $(1) $(RUN_ARGS)
 # Which session and which config file the stamps belong to: each key file is rewritten (at
 # parse time) only when SESSION or CONFIG differ from the last run into this OUT, so
 # switching sessions reruns the session's stages and switching configs reruns all.
-ifneq ($(filter all run verify stage-% $(STAMPS)/%,$(or $(MAKECMDGOALS),all)),)
+ifneq ($(filter all run verify reproduction stage-% $(STAMPS)/%,$(or $(MAKECMDGOALS),all)),)
 set_key = $(shell mkdir -p $(STAMPS) && { test "$$(cat $(STAMPS)/$(1) 2>/dev/null)" = "$(2)" \
 	|| echo "$(2)" > $(STAMPS)/$(1); })
 _keys := $(call set_key,session-key,$(abspath $(SESSION)))$(call set_key,config-key,$(if \
