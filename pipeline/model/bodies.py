@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 from ..errors import ModelError
 
@@ -70,8 +71,9 @@ def modal_to_kc(mass: float, freq_hz: float, zeta: float, *, what: str = "body"
 
 
 @dataclass(frozen=True)
-class LinearBody:
-    """Linear SDOF child model: mass (kg), contact stiffness (N/m), contact damping (N*s/m).
+class MassSpringDamper:
+    """A mass (kg) on a spring (N/m) and damper (N*s/m): what a linear body and an SDOF
+    surface share. Subclasses name themselves in error messages through ``_what``.
 
     Raises
     ------
@@ -83,22 +85,37 @@ class LinearBody:
     stiffness: float
     damping: float
 
+    _what: ClassVar[str] = "body"
+
     def __post_init__(self) -> None:
-        object.__setattr__(self, "mass", _positive("body mass", self.mass))
-        object.__setattr__(self, "stiffness", _positive("body stiffness", self.stiffness))
-        object.__setattr__(self, "damping", _non_negative("body damping", self.damping))
+        w = self._what
+        object.__setattr__(self, "mass", _positive(f"{w} mass", self.mass))
+        object.__setattr__(self, "stiffness", _positive(f"{w} stiffness", self.stiffness))
+        object.__setattr__(self, "damping", _non_negative(f"{w} damping", self.damping))
 
     @classmethod
-    def from_modal(cls, mass: float, freq_hz: float, zeta: float) -> "LinearBody":
-        """Build from mass (kg), natural frequency on rigid ground (Hz) and damping ratio.
+    def from_modal(cls, mass: float, freq_hz: float, zeta: float):
+        """Build from mass (kg), natural frequency (Hz; a body's is on rigid ground) and
+        damping ratio in [0, 1).
 
         Raises
         ------
         ModelError
             For a non-positive mass/frequency or ``zeta`` outside [0, 1).
         """
-        k, c = modal_to_kc(mass, freq_hz, zeta)
+        k, c = modal_to_kc(mass, freq_hz, zeta, what=cls._what)
         return cls(mass, k, c)
+
+
+@dataclass(frozen=True)
+class LinearBody(MassSpringDamper):
+    """Linear SDOF child model: mass (kg), contact stiffness (N/m), contact damping (N*s/m).
+
+    Raises
+    ------
+    ModelError
+        For a non-positive mass or stiffness or a negative damping.
+    """
 
     # The linear body is the bilinear one with break points at infinity; the engine uses
     # these uniform accessors so that both share one code path.

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
-from ..errors import ModelError
-from .bodies import _non_negative, _positive, modal_to_kc
+from .bodies import MassSpringDamper
 
 #: AMTI BP400600 force plate as modelled in the paper (§3.1): 370 Hz, 1 % damping, 15 kg.
 FORCE_PLATE_FREQ_HZ = 370.0
@@ -34,7 +34,7 @@ class Rigid:
 
 
 @dataclass(frozen=True)
-class SDOFSurface:
+class SDOFSurface(MassSpringDamper):
     """SDOF surface: mass (kg), stiffness (N/m), damping (N*s/m) to a rigid base.
 
     Raises
@@ -43,26 +43,7 @@ class SDOFSurface:
         For a non-positive mass or stiffness or a negative damping.
     """
 
-    mass: float
-    stiffness: float
-    damping: float
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "mass", _positive("surface mass", self.mass))
-        object.__setattr__(self, "stiffness", _positive("surface stiffness", self.stiffness))
-        object.__setattr__(self, "damping", _non_negative("surface damping", self.damping))
-
-    @classmethod
-    def from_modal(cls, mass: float, freq_hz: float, zeta: float) -> "SDOFSurface":
-        """Build from mass (kg), natural frequency (Hz) and damping ratio in [0, 1).
-
-        Raises
-        ------
-        ModelError
-            For a non-positive mass/frequency or ``zeta`` outside [0, 1).
-        """
-        k, c = modal_to_kc(mass, freq_hz, zeta, what="surface")
-        return cls(mass, k, c)
+    _what: ClassVar[str] = "surface"
 
     @property
     def natural_frequency_hz(self) -> float:
