@@ -57,3 +57,17 @@ def test_stage_records_and_provenance_carry_code_and_library_versions(tmp_path):
         rec = arc.stage_record(f, "screen")
     assert rec["git_commit"] == (arc.git_commit() or "")
     assert rec["input_hash"] == "h" and rec["config"] == arc.dumps({"a": 1})
+
+
+def test_atomic_writes_get_ordinary_permissions(tmp_path):
+    """A report or archive must be readable like any file the user writes (not mkstemp's 0600)."""
+    import os
+    import stat
+
+    from pipeline.io import archive as arc
+
+    target = tmp_path / "r.txt"
+    arc.write_text_atomic(target, "x")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE(target.stat().st_mode) == 0o666 & ~mask

@@ -40,6 +40,12 @@ FORMAT_VERSION = "1"
 
 
 # --------------------------------------------------------------------------- atomic files
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_path(target: str | os.PathLike, *, suffix: str = "") -> Iterator[Path]:
     """Yield a temporary path beside ``target``; on success rename it over ``target``.
@@ -58,6 +64,8 @@ def atomic_path(target: str | os.PathLike, *, suffix: str = "") -> Iterator[Path
         yield tmp_path
         with open(tmp_path, "rb+") as fh:
             os.fsync(fh.fileno())
+        # mkstemp creates 0600; give the result the permissions a plain open() would.
+        os.chmod(tmp_path, 0o666 & ~_umask())
         os.replace(tmp_path, target)
         with contextlib.suppress(OSError):  # make the rename durable where the OS allows
             dfd = os.open(target.parent, os.O_RDONLY)
