@@ -596,6 +596,15 @@ def _evaluate_candidate(prob: Problem, current: Fit, cur_preds: list[np.ndarray]
     spec = current.spec.plus(effect)
     f = fit(spec, prob.ident, ctx=prob.ctx, settings=settings, starts=[current.values])
     preds = Simulator(spec, prob.ctx, settings).predict(f.x_model, prob.heldout)
+    return _compare(prob, current, cur_preds, cur_gap, effect, f, preds, settings=settings,
+                    bands=bands), f, preds
+
+
+def _compare(prob: Problem, current: Fit, cur_preds: list[np.ndarray],
+             cur_gap: Mapping[str, Any], effect: str, f: Fit, preds: list[np.ndarray], *,
+             settings: Settings, bands: Mapping[str, tuple]) -> dict[str, Any]:
+    """The ranking entry of candidate fit ``f`` (current model + ``effect``) against the
+    current model: held-out gap, shrink, noise and consistency tests, criteria."""
     g = gap_measures(prob.heldout, preds, settings=settings, bands=bands)
     masks = eval_masks(prob.heldout, settings)
     d2 = float(sum(np.sum((a - b)[m] ** 2) for a, b, m in zip(preds, cur_preds, masks)))
@@ -606,10 +615,15 @@ def _evaluate_candidate(prob: Problem, current: Fit, cur_preds: list[np.ndarray]
     d_j = np.array([b["sse"] - a["sse"] for b, a in zip(cur_gap["per_trial"], g["per_trial"])])
     t_stat = _paired_t(d_j)
     eff = fx.get(effect)
-    own = [p.name for p in eff.parameters(prob.ctx)]
+    own_p = eff.parameters(prob.ctx)
+    own = [p.name for p in own_p]
     ic_cur, ic = current.criteria(), f.criteria()
+    meas = eff.measured(prob.ctx)
     entry = {
         "effect": effect, "status": "fitted", "description": eff.description,
+        "basis": meas["basis"] if meas else GAP_BASIS,
+        **({"measurement": meas} if meas else {}),
+        "bounds": {p.name: [p.lo, p.hi] for p in own_p},
         "gap_before": cur_gap["rms_N"], "gap_after": g["rms_N"], "shrink_pct": shrink_pct,
         "sse_reduction_N2": drop, "noise_threshold_N2": thr,
         "beyond_noise": bool(drop > thr), "trial_t": t_stat,
@@ -624,7 +638,41 @@ def _evaluate_candidate(prob: Problem, current: Fit, cur_preds: list[np.ndarray]
         "shrink_by_band_pct": _pct_drop(cur_gap["band"], g["band"]),
         "fit_seconds": f.seconds, "n_evaluations": f.n_evaluations,
     }
-    return entry, f, preds
+    return entry
+
+
+def better_incumbent(prob: Problem, current: Fit, candidates: Sequence[Fit], /, *,
+                     settings: Settings) -> tuple[Fit, str] | None:
+    """The current model at a candidate's optimum with the effect switched off, if that
+    fits the identification data better than ``current`` (else None).
+
+    Each candidate nests the current model (drop the effect's coordinates). Its refit
+    searches the shared coordinates anew, and on a flat valley of the identification
+    cost (weakly identified parameters, e.g. the plate mass) it can land at a different,
+    slightly better point whose *held-out* gap differs by several percent although the
+    effect itself does nothing (on the sample session: impact_velocity pinned to
+    1.0001 +- 0.0009 by the markers, 7.8 % "shrink"). Such a point is a better optimum of
+    the current model, so the current model moves there and every candidate is judged
+    against it: a shrink is credited to an effect only beyond what the current model
+    reaches on its own. Returns the new fit and the name of the candidate it came from.
+    """
+    sim = Simulator(current.spec, prob.ctx, settings)
+    nm = len(current.names) - (1 if current.names and current.names[-1] == SHIFT else 0)
+    best: tuple[float, np.ndarray, str] | None = None
+    for f in candidates:
+        x = np.array([f.values[k] for k in current.names], float)
+        c = float(sim.rss(x[None, :nm], prob.ident, stop=settings.fit_window,
+                          shift=x[nm:nm + 1] if nm < x.size else None)[0])
+        if c < current.cost * (1.0 - 1e-9) and (best is None or c < best[0]):
+            best = (c, x, f.spec.effects[-1])
+    if best is None:
+        return None
+    c, x, origin = best
+    v = math.sqrt(2.0 * settings.g * prob.ident[0].height)
+    si = {k: float(a[0]) for k, a in current.spec.kernel_params(
+        x[:nm], ctx=prob.ctx, impact_velocity=v).items()}
+    return replace(current, x=x, cost=c, values=dict(zip(current.names, map(float, x))),
+                   si=si), origin
 
 
 def _worker_init(modules: tuple[str, ...]) -> None:
@@ -659,7 +707,11 @@ def rank(prob: Problem, current: Fit, cur_preds: list[np.ndarray], /, *,
     """Refit every applicable effect on top of ``current``; rank by held-out gap.
 
     Returns the ranking (best first; effects that cannot be added come last with their
-    reason) and ``{effect: (Fit, held-out predictions)}`` of the fitted ones. With a
+    reason) and ``{effect: (Fit, held-out predictions)}`` of the fitted ones. If a
+    candidate's optimum with its effect switched off fits the identification data better
+    than ``current`` (:func:`better_incumbent`), the ranking is against that improved
+    current model, returned under the key ``"__incumbent__"`` (a dict: ``fit``,
+    ``preds``, ``from``, identification RSS and held-out gap before and after). With a
     ``pool`` (:func:`executor`) the candidates are fitted in parallel; every fit is
     deterministic (seeded), so the result does not depend on it.
     """
@@ -688,20 +740,67 @@ def rank(prob: Problem, current: Fit, cur_preds: list[np.ndarray], /, *,
             results = None
     if results is None:
         results = [_candidate_job(j) for j in jobs]
+    incumbent = None
+    better = better_incumbent(prob, current, [f for _, f, _ in results], settings=settings)
+    if better is not None:
+        # a candidate found a better optimum of the current model itself: judge every
+        # candidate against that (no refit needed, only the comparison changes)
+        new, origin = better
+        cur_preds = Simulator(new.spec, prob.ctx, settings).predict(new.x_model,
+                                                                     prob.heldout)
+        bands = model_bands(new, prob.ctx, settings)
+        old_gap = cur_gap["rms_N"]
+        cur_gap = gap_measures(prob.heldout, cur_preds, settings=settings, bands=bands)
+        results = [(_compare(prob, new, cur_preds, cur_gap, name, f, preds,
+                             settings=settings, bands=bands), f, preds)
+                   for name, (_, f, preds) in zip(todo, results)]
+        for e in skipped:
+            e["gap_before"] = cur_gap["rms_N"]
+        incumbent = {"fit": new, "preds": cur_preds, "from": origin,
+                     "ident_rss_before_N2": current.cost, "ident_rss_after_N2": new.cost,
+                     "gap_before_N": old_gap, "gap_after_N": cur_gap["rms_N"]}
     for name, (entry, f, preds) in zip(todo, results):
         if progress:
             progress(name)
         fitted.append(entry)
         fits[name] = (f, preds)
     fitted.sort(key=lambda e: (e["gap_after"], e["effect"]))
+    if incumbent is not None:
+        fits["__incumbent__"] = incumbent
     return fitted + skipped, fits
+
+
+GAP_BASIS = "held_out_gap"
+"""``basis`` of a candidate judged by the held-out gap (the others are established by a
+direct measurement, :meth:`pipeline.model.effects.Effect.measured`)."""
+
+
+def best_candidate(ranking: Sequence[Mapping[str, Any]], /) -> Mapping[str, Any]:
+    """The candidate a round considers: an effect established by direct measurement (the
+    first such fitted entry) ahead of the smallest held-out gap (``ranking[0]``)."""
+    meas = [e for e in ranking if e.get("status") == "fitted"
+            and e.get("basis", GAP_BASIS) != GAP_BASIS]
+    if meas:
+        return meas[0]
+    return ranking[0] if ranking else {"status": "none"}
 
 
 def selected(entry: Mapping[str, Any], gap_before: Mapping[str, Any], /, *,
              noise: res.NoiseFloor, settings: Settings) -> tuple[bool, str]:
-    """The forward-selection rule for the best candidate of a round (and why)."""
+    """The forward-selection rule for the best candidate of a round (and why).
+
+    An effect established by direct measurement (``basis`` other than the held-out gap)
+    is added whatever its gap change: the measurement, not the force fit, is its proof.
+    """
     if entry.get("status") != "fitted":
         return False, "no candidate could be added"
+    basis = entry.get("basis", GAP_BASIS)
+    if basis != GAP_BASIS:
+        m = entry.get("measurement", {})
+        detail = (f" (speed ratio {m['speed_ratio']:.4f} +- {m['sem']:.4f})"
+                  if "speed_ratio" in m else "")
+        return True, (f"{entry['effect']} is established by direct measurement ({basis})"
+                      f"{detail}; held-out gap change {entry['shrink_pct']:.1f} %")
     if not res.gap_exceeds_noise(gap_before["sse"], gap_before["n"], noise=noise,
                                  z=settings.z):
         return False, "the remaining gap is within the noise floor"
@@ -734,13 +833,21 @@ def _select(prob: Problem, base_fit: Fit, cur_preds: list[np.ndarray],
         ranking, fits = rank(prob, current, cur_preds, settings=settings,
                              names=list(settings.candidates) or None, pool=pool,
                              progress=lambda n: say(f"round {r + 1}: {n}"))
+        inc = fits.pop("__incumbent__", None)
+        improved = None
+        if inc is not None:
+            current, cur_preds = inc["fit"], inc["preds"]
+            gap_now = gap_measures(prob.heldout, cur_preds, settings=settings,
+                                   bands=model_bands(current, ctx, settings))
+            improved = {k: v for k, v in inc.items() if k not in ("fit", "preds")}
         if r == 0:
             first_ranking = ranking
-        best = ranking[0] if ranking else {"status": "none"}
+        best = best_candidate(ranking)
         ok, why = selected(best, gap_now, noise=prob.noise, settings=settings)
         rounds.append({"round": r + 1, "model": list(current.spec.effects),
                        "gap_before": gap_now["rms_N"], "ranking": ranking,
-                       "selected": best["effect"] if ok else None, "reason": why})
+                       "selected": best["effect"] if ok else None, "reason": why,
+                       **({"incumbent_improved": improved} if improved else {})})
         if not ok:
             reason = why
             break
@@ -750,7 +857,8 @@ def _select(prob: Problem, base_fit: Fit, cur_preds: list[np.ndarray],
         steps.append({"effect": best["effect"], "gap_after": gap_now["rms_N"],
                       "gap_to_noise": gap_now["rms_N"] / prob.noise.sigma
                       if prob.noise.sigma > 0 else None,
-                      "shrink_pct": best["shrink_pct"], "params": best["params"]})
+                      "shrink_pct": best["shrink_pct"], "params": best["params"],
+                      "basis": best.get("basis", GAP_BASIS)})
     return current, cur_preds, gap_now, steps, rounds, first_ranking, reason
 
 
@@ -763,7 +871,9 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
     ----------
     baseline : {'rigid', 'linear', 'bilinear'}
     starts : keyword-only
-        Extra start points for the baseline fit (e.g. the identify stage's optimum).
+        External points (e.g. the identify stage's optimum). Not used as start points
+        (the search must not depend on whether identify ran); their identification RSS
+        is reported in ``baseline_fit.start_check`` as a check of the search.
 
     Raises
     ------
@@ -775,22 +885,30 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
                   freq_range_hz=settings.freq_range_hz, zeta_range=settings.zeta_range)
     spec = fx.ModelSpec.baseline(baseline, **ranges)
     say = progress or (lambda s: None)
+    # The markers' impact speed is a direct measurement: the one place it enters the
+    # context, where effects read it (impact_velocity's bounds and measured basis).
+    kin = kinematic_evidence(prob.trials, g=settings.g, z=settings.z)
+    prob = replace(prob, ctx=prob.ctx.with_kinematics(kin, z=settings.z))
     # Scales of the bilinear break points / Hunt-Crossley reference: from the baseline's
     # linear one-body version on the identification trial, fixed for the whole diagnosis.
     lin_spec = fx.ModelSpec(tuple(e for e in spec.effects if e != "bilinear_body"), **ranges)
     say(f"fit baseline {baseline}")
-    lin_fit = fit(lin_spec, prob.ident, ctx=prob.ctx, settings=settings, starts=starts)
+    # The search starts from the neutral point and the seeded population only, never from
+    # ``starts`` (identify's optimum): every later fit is seeded from this one, so a start
+    # that depends on whether identify ran changed the whole selection (on the sample
+    # session a third, false effect). ``starts`` are only a cross-check of the search.
+    lin_fit = fit(lin_spec, prob.ident, ctx=prob.ctx, settings=settings)
+    start_check = _start_check(lin_fit, starts, prob=prob, settings=settings)
     x_max, v_max = relative_scales(lin_spec, lin_fit.x_model, ctx=prob.ctx,
                                    height=prob.ident[0].height, settings=settings)
     ctx = prob.ctx.with_scales(x_max=x_max, v_max=v_max)
     prob = replace(prob, ctx=ctx)
     base_fit = lin_fit if spec == lin_spec else fit(
-        spec, prob.ident, ctx=ctx, settings=settings, starts=[lin_fit.values, *starts])
+        spec, prob.ident, ctx=ctx, settings=settings, starts=[lin_fit.values])
     sim = Simulator(spec, ctx, settings)
     all_preds = sim.predict(base_fit.x_model, prob.trials)
     bands = model_bands(base_fit, ctx, settings)
     located = locate(prob.trials, all_preds, settings=settings, bands=bands, noise=prob.noise)
-    kin = kinematic_evidence(prob.trials, g=settings.g, z=settings.z)
     located["kinematics"] = kin
     by_id = {tr.trial_id: p for tr, p in zip(prob.trials, all_preds)}
     cur_preds = [by_id[tr.trial_id] if tr.trial_id in by_id else
@@ -826,6 +944,7 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
         "baseline": baseline, "baseline_effects": list(spec.effects),
         "baseline_fit": {"params": base_fit.values, "si": base_fit.si,
                          "ident_rss_N2": base_fit.cost, "n_fit_samples": base_fit.n,
+                         "start_check": start_check,
                          **{k: v for k, v in base_fit.criteria().items() if k in ("aic", "bic")}},
         "final_fit": {"effects": list(final_spec.effects), "params": current.values,
                       "si": current.si, "ident_rss_N2": current.cost},
@@ -845,8 +964,27 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
     }
 
 
+def _start_check(lin_fit: Fit, starts: Sequence[Mapping[str, float]], /, *,
+                 prob: Problem, settings: Settings) -> list[dict[str, Any]]:
+    """Identification RSS (N^2) of each external start (e.g. identify's optimum, no time
+    shift) under the diagnosis' own objective, against the found optimum's: a search
+    that missed a better point shows ``better_than_search: true``."""
+    out = []
+    sim = Simulator(lin_fit.spec, prob.ctx, settings)
+    coords = lin_fit.spec.coordinates(prob.ctx)
+    for s in starts:
+        x = np.array([[float(np.clip(s.get(c.name, c.neutral), c.lo, c.hi))
+                       for c in coords]])
+        c = float(sim.rss(x, prob.ident, stop=settings.fit_window)[0])
+        out.append({"ident_rss_N2": c, "search_ident_rss_N2": lin_fit.cost,
+                    "better_than_search": bool(c < lin_fit.cost)})
+    return out
+
+
 def _evidence(kin: Mapping[str, Any], ranking: Sequence[Mapping[str, Any]]) -> list[dict]:
-    """Effects seen directly in the measurements although they do not shrink the gap."""
+    """Effects seen directly in the measurements although they do not shrink the gap
+    (kept as a record of the marker evidence; such an effect is also in the verdict,
+    with ``basis: "kinematics"``)."""
     if not kin.get("detected"):
         return []
     iv = next((e for e in ranking if e["effect"] == "impact_velocity"), {})

@@ -4,7 +4,8 @@ it shrinks (``pipeline diagnose ARCHIVE --baseline rigid|linear|bilinear``).
 Inputs: ``/session``, every accepted trial's ``raw/plate``, ``screen`` (sub-sample impact
 instant) and ``peaks`` (A, B, D), the identification test's ``represent`` (its
 representative trial and distances to the average) and, if present, ``/identify/<model>``
-(only as a start point of the baseline fit). Output: ``/diagnose/<baseline>`` (attrs
+(only as a cross-check of the baseline search, ``baseline_fit.start_check``; never
+a start point, so the result does not depend on whether identify ran). Output: ``/diagnose/<baseline>`` (attrs
 ``summary__json``: the ``--json`` document; ``curves/<height>``: one trial per height,
 measured vs baseline vs augmented model) and the stage record ``/stages/diagnose_<baseline>``.
 
@@ -73,7 +74,7 @@ def inputs(f: h5py.File, /, *, config: DiagnoseConfig | None = None) -> list[str
             for tid in _common.accepted_ids(f):
                 paths += [f"trials/{tid}/peaks", f"trials/{tid}/raw/plate"]
     paths.append(f"tests/{_ident_test(f, config)}/represent")
-    # the identify optima are start points of the baseline fit
+    # the identify optima are a cross-check of the baseline search (start_check)
     paths += ["identify/linear", "identify/bilinear"]
     return paths
 
@@ -188,7 +189,8 @@ def load_problem(f: h5py.File, /, *, config: DiagnoseConfig
     -------
     problem, excluded, starts
         ``excluded`` lists accepted trials that could not be used, with the reason (every
-        trial accounted for); ``starts`` are start points from ``/identify``.
+        trial accounted for); ``starts`` are the ``/identify`` optima (a cross-check of
+        the search, not start points).
 
     Raises
     ------
@@ -427,12 +429,16 @@ def format_verdict(summary: Mapping[str, Any], /) -> str:
     if v["effects"]:
         lines.append("  verdict (forward selection):")
         for i, s in enumerate(v["steps"], 1):
+            basis = s.get("basis", "held_out_gap")
             lines.append(f"    {i}. + {s['effect']:<20} gap -> {_f(s['gap_after'])} N "
-                         f"({_f(s['gap_to_noise'], '.1f')} x noise)")
+                         f"({_f(s['gap_to_noise'], '.1f')} x noise)"
+                         + ("" if basis == "held_out_gap" else f", by {basis}"))
     else:
         lines.append("  verdict: no named effect explains the gap "
                      f"(it lies mostly in {v['where']['phase']}, {v['where']['band']} band)")
     for ev in v.get("evidence", []):
+        if ev["effect"] in v["effects"]:
+            continue  # already in the verdict, established by the measurement
         lines.append(f"  evidence without a gap change: {ev['effect']} (impact speed "
                      f"{100 * ev['speed_ratio']:.1f} +- {100 * ev['sem']:.1f} % of sqrt(2gh), "
                      f"{ev['source']})")

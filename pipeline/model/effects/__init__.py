@@ -80,9 +80,40 @@ class ModelContext:
     dt: float = 1e-5
     """The kernel's time step in s (effects whose parameters must respect it, e.g. a
     filter cutoff below the step's Nyquist frequency)."""
+    speed_ratio: float = float("nan")
+    """Measured impact speed / sqrt(2gh) from the head markers (mean over trials; NaN
+    without markers): a direct measurement that constrains ``impact_velocity``."""
+    speed_ratio_sem: float = float("nan")
+    """Standard error of ``speed_ratio`` (-)."""
+    speed_ratio_detected: bool = False
+    """True if the markers show a significant deviation of ``speed_ratio`` from 1
+    (:func:`pipeline.model.diagnosis.kinematic_evidence`)."""
+    z: float = 3.0
+    """Significance (in standard errors) of the diagnosis: the half-width of measurement
+    constraints is ``z * sem``."""
 
     def with_scales(self, *, x_max: float, v_max: float) -> "ModelContext":
         return replace(self, x_max=float(x_max), v_max=float(v_max))
+
+    def with_kinematics(self, kin: Mapping[str, Any], /, *, z: float) -> "ModelContext":
+        """A new context carrying the marker evidence ``kin`` (the dict of
+        :func:`pipeline.model.diagnosis.kinematic_evidence`); no estimate leaves it NaN.
+
+        Raises
+        ------
+        ModelError
+            If ``z`` is not positive or the standard error is negative.
+        """
+        if not (np.isfinite(z) and z > 0):
+            raise ModelError(f"z must be positive, got {z!r}", field="z")
+        r, sem = kin.get("speed_ratio"), kin.get("sem")
+        ok = r is not None and sem is not None and np.isfinite(r) and np.isfinite(sem)
+        if ok and sem < 0:
+            raise ModelError(f"speed-ratio standard error must be >= 0, got {sem!r}",
+                             field="kinematics.sem")
+        return replace(self, speed_ratio=float(r) if ok else float("nan"),
+                       speed_ratio_sem=float(sem) if ok else float("nan"),
+                       speed_ratio_detected=bool(ok and kin.get("detected")), z=float(z))
 
 
 @dataclass(frozen=True)
@@ -153,6 +184,16 @@ class Effect:
         earlier effects); it must not be modified.
         """
         return dict(params)
+
+    def measured(self, ctx: ModelContext, /) -> dict[str, Any] | None:
+        """Direct-measurement basis of the effect, or None (the default).
+
+        An effect that the session's measurements establish on their own (not through
+        the force gap, e.g. the impact speed seen by the markers) returns a dict with at
+        least ``basis`` (the measurement, e.g. ``"kinematics"``); the forward selection
+        then adds it ahead of the gap-based candidates of its round.
+        """
+        return None
 
     def derived(self, values: Mapping[str, float], ctx: ModelContext, /) -> dict[str, float]:
         """Physical quantities derived from fitted ``values`` (for reports); default none."""
