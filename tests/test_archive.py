@@ -71,3 +71,17 @@ def test_atomic_writes_get_ordinary_permissions(tmp_path):
     mask = os.umask(0)
     os.umask(mask)
     assert stat.S_IMODE(target.stat().st_mode) == 0o666 & ~mask
+
+
+def test_a_stage_made_by_other_code_is_not_current(tmp_path, monkeypatch):
+    """After an upgrade, stored results must be recomputed even with the same inputs."""
+    import h5py
+
+    from pipeline.io import archive as arc
+
+    path = tmp_path / "a.h5"
+    with h5py.File(path, "w") as f:
+        arc.write_stage_record(f, "screen", config={"a": 1}, input_hash="h")
+        assert arc.stage_is_current(f, "screen", config={"a": 1}, input_hash="h")
+        monkeypatch.setattr(arc, "code_hash", lambda: "other code")
+        assert not arc.stage_is_current(f, "screen", config={"a": 1}, input_hash="h")

@@ -21,6 +21,7 @@ previous archive or the new complete one.
 from __future__ import annotations
 
 import contextlib
+import functools
 import datetime as _dt
 import hashlib
 import json
@@ -310,6 +311,7 @@ def write_stage_record(f: h5py.File, stage: str, *, config: Mapping[str, Any],
     g.attrs["version"] = __version__
     # the code that produced this stage's result (stages may run long after ingest)
     g.attrs["git_commit"] = git_commit() or ""
+    g.attrs["code_hash"] = code_hash()
     if extra:
         write_dict(g, extra)
 
@@ -325,13 +327,26 @@ def stage_is_current(f: h5py.File, stage: str, *, config: Mapping[str, Any],
                      input_hash: str) -> bool:
     """True if ``stage`` completed with exactly this config and input hash."""
     rec = stage_record(f, stage)
-    return bool(rec) and rec.get("input_hash") == input_hash and rec.get("config") == dumps(config)
+    # A result made by other code is stale too: an upgrade must not keep old verdicts.
+    return (bool(rec) and rec.get("input_hash") == input_hash
+            and rec.get("config") == dumps(config) and rec.get("code_hash") == code_hash())
+
+
+@functools.lru_cache(maxsize=1)
+def code_hash() -> str:
+    """SHA-256 of the package's Python sources (what produced a stage's result)."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for src in sorted(root.rglob("*.py")):
+        h.update(src.relative_to(root).as_posix().encode())
+        h.update(src.read_bytes())
+    return h.hexdigest()
 
 
 #: Attributes describing a run rather than content: left out of :func:`group_hash`, so that
 #: input hashes do not change when an identical result is written again at another time
 #: (also every attribute ``seconds`` or ``*_seconds``: how long a computation took).
-RUN_ATTRS = frozenset({"completed_utc", "provenance", "seconds", "git_commit"})
+RUN_ATTRS = frozenset({"completed_utc", "provenance", "seconds", "git_commit", "code_hash"})
 
 
 def _run_attr(name: str) -> bool:
