@@ -54,6 +54,16 @@ def _norm_unit(unit: str) -> str:
     return re.sub(r"[\s.*·_\-]", "", str(unit)).lower()
 
 
+def _factor(table: dict[str, float], unit: str, *, kind: str, expected: str,
+            file: str | None, field: str | None) -> float:
+    """Look ``unit`` up in a conversion ``table``; InputError naming ``expected`` if absent."""
+    u = _norm_unit(unit)
+    if u not in table:
+        raise input_error("bad_units", f"{kind} unit {unit!r} not understood (expected "
+                          f"{expected})", file=file, field=field)
+    return table[u]
+
+
 def length_factor(unit: str, /, *, file: str | None = None, field: str | None = None) -> float:
     """Factor converting ``unit`` (mm, cm, m) to m.
 
@@ -62,20 +72,13 @@ def length_factor(unit: str, /, *, file: str | None = None, field: str | None = 
     InputError
         If the unit is not a length unit.
     """
-    u = _norm_unit(unit)
-    if u not in _LENGTH:
-        raise input_error("bad_units", f"length unit {unit!r} not understood (expected mm, cm "
-                          "or m)", file=file, field=field)
-    return _LENGTH[u]
+    return _factor(_LENGTH, unit, kind="length", expected="mm, cm or m", file=file,
+                   field=field)
 
 
 def force_factor(unit: str, /, *, file: str | None = None, field: str | None = None) -> float:
     """Factor converting ``unit`` (N, kN) to N. Raises InputError for anything else."""
-    u = _norm_unit(unit)
-    if u not in _FORCE:
-        raise input_error("bad_units", f"force unit {unit!r} not understood (expected N or kN)",
-                          file=file, field=field)
-    return _FORCE[u]
+    return _factor(_FORCE, unit, kind="force", expected="N or kN", file=file, field=field)
 
 
 def moment_factor(unit: str, /, *, file: str | None = None, field: str | None = None) -> float:
@@ -86,11 +89,8 @@ def moment_factor(unit: str, /, *, file: str | None = None, field: str | None = 
     InputError
         If the unit is not a moment unit.
     """
-    u = _norm_unit(unit)
-    if u not in _MOMENT:
-        raise input_error("bad_units", f"moment unit {unit!r} not understood (expected N*mm "
-                          "or N*m)", file=file, field=field)
-    return _MOMENT[u]
+    return _factor(_MOMENT, unit, kind="moment", expected="N*mm or N*m", file=file,
+                   field=field)
 
 
 def is_unit(unit: str, kind: str) -> bool:
