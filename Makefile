@@ -59,9 +59,14 @@ STAMPS := $(OUT)/.stamps
 RUN_ARGS := $(if $(CONFIG),--config $(CONFIG))
 SESSION_FILES := $(shell find $(SESSION) -type f ! -name truth.json ! -name '.*' 2>/dev/null | sort)
 BASE_SRC := pyproject.toml $(CONFIG) $(wildcard pipeline/*.py pipeline/io/archive.py \
-	pipeline/stages/_*.py) pipeline/stages/run.py
+	pipeline/stages/_*.py) pipeline/workflows/run.py
 INGEST_SRC := $(filter-out pipeline/io/archive.py pipeline/io/mcaplog.py,$(wildcard pipeline/io/*.py))
 MODEL_SRC := $(shell find pipeline/model -name '*.py' 2>/dev/null | sort)
+DSP_SRC := $(shell find pipeline/dsp -name '*.py' 2>/dev/null | sort)
+# the report (pipeline/reporting/html.py) draws with every reporting module; the floors
+# step writes its Fig. 9 PNGs with reporting/floors.py
+REPORT_SRC := $(shell find pipeline/reporting -name '*.py' 2>/dev/null | sort)
+FLOORS_FIG_SRC := $(wildcard pipeline/reporting/floors.py pipeline/reporting/plotting.py)
 stage_src = $(wildcard pipeline/stages/$(1).py)
 stage_cmd = $(PIPELINE) run $(SESSION) --out $(OUT) --only $(1) $(RUN_ARGS)
 
@@ -83,7 +88,7 @@ stage-%: $(STAMPS)/%
 $(STAMPS)/ingest: $(STAMP) $(STAMPS)/session-key $(STAMPS)/config-key $(BASE_SRC) \
 		$(INGEST_SRC) $(call stage_src,ingest) $(SESSION_FILES)
 	$(call stage_cmd,ingest)
-$(STAMPS)/screen: $(STAMPS)/ingest $(call stage_src,screen)
+$(STAMPS)/screen: $(STAMPS)/ingest $(call stage_src,screen) $(DSP_SRC)
 	$(call stage_cmd,screen)
 $(STAMPS)/peaks: $(STAMPS)/screen $(call stage_src,peaks)
 	$(call stage_cmd,peaks)
@@ -97,12 +102,13 @@ $(STAMPS)/validate: $(STAMPS)/identify $(call stage_src,validate) $(MODEL_SRC)
 # running at the same time under make -j without making diagnose depend on validate.
 $(STAMPS)/diagnose: $(STAMPS)/identify $(call stage_src,diagnose) $(MODEL_SRC) | $(STAMPS)/validate
 	$(call stage_cmd,diagnose)
-$(STAMPS)/floors: $(STAMP) $(STAMPS)/config-key $(BASE_SRC) $(call stage_src,floors) $(MODEL_SRC)
+$(STAMPS)/floors: $(STAMP) $(STAMPS)/config-key $(BASE_SRC) $(call stage_src,floors) $(MODEL_SRC) \
+		$(FLOORS_FIG_SRC)
 	$(call stage_cmd,floors)
 $(STAMPS)/export: $(STAMPS)/validate $(STAMPS)/diagnose $(call stage_src,export) \
 		pipeline/io/mcaplog.py $(wildcard schemas/mcap/*.json)
 	$(call stage_cmd,export)
-$(STAMPS)/report: $(STAMPS)/validate $(STAMPS)/diagnose $(STAMPS)/floors $(call stage_src,report)
+$(STAMPS)/report: $(STAMPS)/validate $(STAMPS)/diagnose $(STAMPS)/floors $(REPORT_SRC)
 	$(call stage_cmd,report)
 
 verify: $(STAMPS)/report

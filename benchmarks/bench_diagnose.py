@@ -41,7 +41,9 @@ def run() -> dict:
     try:
         a = _prepared_archive(tmp)
         t0 = time.perf_counter()
-        s = diagnose.run(a, config=cfgmod.Config().diagnose, baseline="linear", force=True)
+        cfg = cfgmod.Config()
+        s = diagnose.run(a, config=cfg.diagnose, identify=cfg.identify, baseline="linear",
+                         force=True)
         wall = time.perf_counter() - t0
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

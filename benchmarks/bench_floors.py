@@ -1,6 +1,6 @@
 """Benchmark: the six default sweeps of the floors study (paper §5, Fig. 9 a-f).
 
-``run()`` times :func:`pipeline.stages.floors.compute_sweeps` on the default grids
+``run()`` times :func:`pipeline.model.floors.compute_sweeps` on the default grids
 (11 human masses x 20 frequencies x 42 swept values: 9240 interactive cases plus 880
 rigid-ground ones), in-process, after one warm-up call that loads/compiles the numba
 kernel. Target: <= 10 s on the project's 2-core machine.
@@ -16,7 +16,7 @@ import numpy as np
 
 def run() -> dict:
     from pipeline.config import FloorsConfig
-    from pipeline.stages import floors
+    from pipeline.model import floors
 
     cfg = FloorsConfig()
     # Warm-up: compile / load the cached kernels on a one-point grid.

@@ -26,8 +26,9 @@ import numpy as np
 
 
 def _problem():
+    from pipeline import dsp
+    from pipeline.config import IdentifyConfig, ScreenConfig
     from pipeline.model import identification as ident
-    from pipeline.stages import identify as idm
     from pipeline.synth import dynamics as dyn
 
     m, f, z = 0.21, 70.0, 0.25
@@ -41,10 +42,15 @@ def _problem():
     fz = np.zeros(400)
     fz[i0:] = out[:, 2]
     fz += np.random.default_rng(0).normal(0, 0.25, 400)
-    st, meas, tare = ident.cost_samples(t, fz, impact_time=t0)
-    trial = idm.MeasuredTrial("bench", t0, 0.5, st, meas, tare)
-    surface = idm.session_plate({"plate": {"top_mass_kg": 15.0, "natural_frequency_hz": 370.0,
-                                           "damping_ratio": 0.01}})
+    # the archive view's tare and cost window (ArchiveView.window), without an archive
+    sc = ScreenConfig()
+    tare = dsp.tare(t, fz, impact_time=t0, window_s=sc.tare_s, guard_s=sc.tare_guard_s)
+    sel = (t - t0 > 0) & (t - t0 <= IdentifyConfig().window_s + 1e-9)
+    trial = ident.MeasuredTrial("bench", t0, 0.5, t[sel] - t0, fz[sel] - tare.level,
+                                tare.level, tare.noise_sd)
+    k, c = ident.modal_to_physical(15.0, 370.0, 0.01)
+    surface = {"surface_mass": 15.0, "surface_stiffness": float(k),
+               "surface_damping": float(c)}
     return trial, surface
 
 
@@ -53,29 +59,28 @@ def run() -> dict:
 
     from pipeline.config import IdentifyConfig
     from pipeline.model import identification as ident
-    from pipeline.stages import identify as idm
 
     trial, surface = _problem()
     cfg = IdentifyConfig(repetitions=False)
-    cost = idm._cost_for(trial, body="linear", surface=surface, config=cfg)
-    space = ident.linear_space(dummy_mass=0.35)
-    axes = idm._linear_axes(cfg, coarse=False)
+    cost = ident.cost_for(trial, body="linear", surface=surface, config=cfg)
+    space = ident.space_of(cfg, "linear", dummy_mass=0.35)
+    axes = ident.linear_axes(cfg, coarse=False)
     # Warm-up (load the cached kernels).
-    ident.grid_search(space, [a[:2] for a in axes], cost)
+    ident.grid_search(space, [a[:2] for a in axes], cost, chunk=cfg.chunk_size)
     t0 = time.perf_counter()
     g = ident.grid_search(space, axes, cost, chunk=cfg.chunk_size)
     t_grid = time.perf_counter() - t0
 
     # Bilinear: the stage's own search on this trial, given the linear optimum.
-    lin = idm.identify_problem(
-        idm.Problem("T02", trial, (), 0.35, surface, None),
+    lin = ident.identify_problem(
+        ident.Problem("T02", trial, (), 0.35, surface, None),
         config=IdentifyConfig(repetitions=False, mass_step_frac=0.05, freq_step_hz=5.0,
                               zeta_step=0.05), model="linear")
-    prob = idm.Problem("T02", trial, (), 0.35, surface,
+    prob = ident.Problem("T02", trial, (), 0.35, surface,
                        {"x_max": lin["x_max"], "v_max": lin["v_max"],
                         "parameters": lin["parameters"]})
     t0 = time.perf_counter()
-    bil = idm.identify_problem(prob, config=cfg, model="bilinear")
+    bil = ident.identify_problem(prob, config=cfg, model="bilinear")
     t_bil = time.perf_counter() - t0
     gl = bil["global"]
     return {

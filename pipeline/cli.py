@@ -10,7 +10,7 @@ import functools
 import json
 import sys
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Annotated, Any, Callable, Optional
 
 import typer
 
@@ -19,6 +19,21 @@ from .errors import ConfigError, PipelineError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Impact biomechanics pipeline: falls onto force plates and floors.")
+
+# The options every command shares, declared once.
+ArchiveArg = Annotated[Path, typer.Argument(help="Session archive (.h5).")]
+ConfigOpt = Annotated[Optional[Path], typer.Option(
+    "--config", help="TOML config file (one table per stage; unknown keys are refused).")]
+ForceOpt = Annotated[bool, typer.Option("--force", help="Rerun even if current.")]
+ReplaceOpt = Annotated[bool, typer.Option("--force", help="Replace existing output.")]
+JsonOpt = Annotated[bool, typer.Option(
+    "--json", help="Print one JSON document on stdout (also on failure).")]
+SchedulerOpt = Annotated[Optional[str], typer.Option(
+    "--scheduler", help="Where the work runs: 'inprocess' (default), 'processes' (a local "
+                        "process pool), 'local' (a dask LocalCluster) or a dask scheduler "
+                        "address tcp://HOST:PORT.")]
+JobsOpt = Annotated[Optional[int], typer.Option(
+    "--jobs", help="Worker processes for 'processes' and 'local' (default: one per core).")]
 
 
 def emit(summary: Any, *, as_json: bool, text: Callable[[Any], str] | None = None) -> None:
@@ -50,18 +65,33 @@ def guarded(fn: Callable) -> Callable:
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
+        as_json = bool(kwargs.get("as_json"))
         try:
             return fn(*args, **kwargs)
         except ConfigError as exc:
+            if as_json:
+                _json_failure(exc)
+                typer.echo(f"error: {exc}", err=True)
+                raise typer.Exit(2) from None
             raise typer.BadParameter(str(exc)) from None
-        except PipelineError as exc:
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(1) from None
-        except OSError as exc:
+        except (PipelineError, OSError) as exc:
+            if as_json:
+                _json_failure(exc)
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(1) from None
 
     return wrapper
+
+
+def _json_failure(exc: Exception) -> None:
+    """With --json a failure is still one JSON document on stdout."""
+    err = {"type": type(exc).__name__, "message": getattr(exc, "detail", str(exc))}
+    for key in ("file", "trial", "field"):
+        if getattr(exc, key, None) is not None:
+            err[key] = str(getattr(exc, key))
+    if isinstance(exc, OSError) and exc.filename is not None:
+        err["file"] = str(exc.filename)
+    sys.stdout.write(json.dumps({"ok": False, "error": err}, indent=2) + "\n")
 
 
 def _version(value: bool) -> None:
@@ -85,9 +115,9 @@ def main(version: bool = typer.Option(False, "--version", callback=_version, is_
 def ingest_cmd(session: Path = typer.Argument(..., help="Session folder (session.toml, "
                                               "manifest.csv, trial files)."),
                out: Path = typer.Option(..., "--out", help="Archive to write (.h5)."),
-               config: Optional[Path] = typer.Option(None, "--config", help="TOML config file."),
-               force: bool = typer.Option(False, "--force", help="Replace an existing archive."),
-               as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+               config: ConfigOpt = None,
+               force: ReplaceOpt = False,
+               as_json: JsonOpt = False
                ) -> None:
     """Read every trial of a session into a new HDF5 archive (failed trials kept with why)."""
     from . import config as cfgmod
@@ -138,8 +168,8 @@ def synth_cmd(out: Path = typer.Option(..., "--out", help="Session folder to wri
                   "'T01=5,T02=50,...' (default 50 at T02/T04, 8 elsewhere)."),
               fmt: str = typer.Option("c3d", "--format", help="c3d or csv (plate CSV + Nexus "
                                       "trajectories CSV)."),
-              force: bool = typer.Option(False, "--force", help="Replace an existing folder."),
-              as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+              force: ReplaceOpt = False,
+              as_json: JsonOpt = False
               ) -> None:
     """Generate a synthetic lab session (paper §2) with a known, withheld truth.json."""
     from . import synth
@@ -169,13 +199,13 @@ def run_cmd(session: Path = typer.Argument(..., help="Session folder."),
             to_stage: Optional[str] = typer.Option(None, "--to",
                                                    help="Stop after this stage."),
             only: Optional[str] = typer.Option(None, "--only", help="Run only this stage."),
-            config: Optional[Path] = typer.Option(None, "--config", help="TOML config file."),
-            force: bool = typer.Option(False, "--force", help="Rerun even if current."),
-            as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+            config: ConfigOpt = None,
+            force: ForceOpt = False,
+            as_json: JsonOpt = False
             ) -> None:
     """Run every stage in order (ingest ... report); unchanged stages are skipped."""
     from . import config as cfgmod
-    from .stages import run as runmod
+    from .workflows import run as runmod
 
     result = runmod.run(session, out=out, config=cfgmod.load(config), from_stage=from_stage,
                         to_stage=to_stage, only=only, force=force)
@@ -187,12 +217,11 @@ def run_cmd(session: Path = typer.Argument(..., help="Session folder."),
 # --------------------------------------------------------------------------- export-mcap
 @app.command("export-mcap")
 @guarded
-def export_mcap_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+def export_mcap_cmd(archive: ArchiveArg,
                     out: Path = typer.Option(..., "--out", help="MCAP file to write."),
-                    config: Optional[Path] = typer.Option(None, "--config",
-                                                          help="TOML config file."),
-                    force: bool = typer.Option(False, "--force", help="Rewrite even if current."),
-                    as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+                    config: ConfigOpt = None,
+                    force: ForceOpt = False,
+                    as_json: JsonOpt = False
                     ) -> None:
     """Write the session as an MCAP log (plate, markers, models, residual) for Foxglove."""
     from . import config as cfgmod
@@ -205,17 +234,17 @@ def export_mcap_cmd(archive: Path = typer.Argument(..., help="Session archive (.
 # --------------------------------------------------------------------------- report
 @app.command("report")
 @guarded
-def report_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+def report_cmd(archive: ArchiveArg,
                out: Path = typer.Option(..., "--out", help="Report folder (index.html)."),
                floors: Optional[Path] = typer.Option(None, "--floors",
                                                      help="Floors archive to include."),
-               config: Optional[Path] = typer.Option(None, "--config", help="TOML config file."),
-               force: bool = typer.Option(False, "--force", help="Rewrite even if current."),
-               as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+               config: ConfigOpt = None,
+               force: ForceOpt = False,
+               as_json: JsonOpt = False
                ) -> None:
     """Write a self-contained HTML report of the session (figures, tables, provenance)."""
     from . import config as cfgmod
-    from .stages import report
+    from .reporting import html as report
 
     emit(report.run(archive, out=out, config=cfgmod.load(config).report, floors=floors,
                     force=force), as_json=as_json)
@@ -224,13 +253,13 @@ def report_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."
 # --------------------------------------------------------------------------- verify
 @app.command("verify")
 @guarded
-def verify_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+def verify_cmd(archive: ArchiveArg,
                session: Optional[Path] = typer.Option(
                    None, "--session", help="Session folder (default: the one recorded)."),
-               as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+               as_json: JsonOpt = False
                ) -> None:
     """Re-derive every stage from the raw inputs and compare with the archive."""
-    from .stages import verify
+    from .workflows import verify
 
     result = verify.run(archive, session=session)
     emit(result, as_json=as_json, text=verify.text)
@@ -258,20 +287,25 @@ def floors_cmd(ctx: typer.Context,
                                            "(default: floors_figures/ beside the archive)."),
                report: Optional[Path] = typer.Option(
                    None, "--report", help="Also write the reproduction notes (Markdown) here."),
-               scheduler: Optional[str] = typer.Option(
-                   None, "--scheduler", help="Distribute over dask: 'local' (LocalCluster) or "
-                                             "a scheduler address tcp://HOST:PORT."),
-               force: bool = typer.Option(False, "--force", help="Rerun even if current."),
-               as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+               scheduler: SchedulerOpt = None,
+               jobs: JobsOpt = None,
+               force: ForceOpt = False,
+               as_json: JsonOpt = False
                ) -> None:
     """Run the six sweeps of paper Fig. 9 (a-f) and store them (``floors case`` for one)."""
     if ctx.invoked_subcommand is not None:
         return
+    from .model import floors as model
+    from .reporting import floors as reporting
     from .stages import floors
 
-    cfg = floors.load_config(config)
-    emit(floors.run(out, config=cfg, force=force, scheduler=scheduler, figures_dir=figures,
-                    report=report), as_json=as_json, text=floors.text)
+    cfg = model.load_config(config)
+    result = floors.run(out, config=cfg, force=force, scheduler=scheduler, jobs=jobs)
+    result["figures"] = reporting.figures(out, figures, reuse=result["status"] == "current")
+    if report is not None:
+        reporting.write_report(out, report)
+        result["report"] = str(report)
+    emit(result, as_json=as_json, text=reporting.text)
 
 
 @floors_app.command("case")
@@ -291,72 +325,76 @@ def floors_case_cmd(human_mass: float = typer.Option(..., "--human-mass", help="
                     dt: Optional[float] = typer.Option(None, "--dt", help="Time step, s."),
                     coupling: Optional[str] = typer.Option(
                         None, "--coupling", help="'monolithic' or 'staggered'."),
-                    config: Optional[Path] = typer.Option(None, "--config",
-                                                          help="TOML config file."),
-                    as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+                    config: ConfigOpt = None,
+                    as_json: JsonOpt = False
                     ) -> None:
     """One what-if case: interactive and rigid-ground peaks (N) and the IPE (%)."""
-    from .stages import floors
+    from .model import floors as model
+    from .reporting import floors as reporting
 
     over = {k: v for k, v in (("height_m", height), ("dt", dt), ("coupling", coupling))
             if v is not None}
-    emit(floors.case(human_mass_kg=human_mass, human_freq_hz=human_freq, human_zeta=human_zeta,
-                     floor_mass_kg=floor_mass, floor_freq_hz=floor_freq, floor_zeta=floor_zeta,
-                     config=floors.load_config(config), **over),
-         as_json=as_json, text=floors.case_text)
+    emit(model.case(human_mass_kg=human_mass, human_freq_hz=human_freq, human_zeta=human_zeta,
+                    floor_mass_kg=floor_mass, floor_freq_hz=floor_freq, floor_zeta=floor_zeta,
+                    config=model.load_config(config), **over),
+         as_json=as_json, text=reporting.case_text)
 
 
 # --------------------------------------------------------------------------- identify
 @app.command("identify")
 @guarded
-def identify_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+def identify_cmd(archive: ArchiveArg,
                  model: str = typer.Option(..., "--model", help="'linear' or 'bilinear' "
                                            "(bilinear needs the linear result first)."),
-                 scheduler: Optional[str] = typer.Option(
-                     None, "--scheduler", help="Distribute over dask: 'local' (LocalCluster) "
-                                               "or a scheduler address tcp://HOST:PORT."),
-                 config: Optional[Path] = typer.Option(None, "--config",
-                                                       help="TOML config file."),
-                 force: bool = typer.Option(False, "--force", help="Rerun even if current."),
-                 as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+                 scheduler: SchedulerOpt = None,
+                 jobs: JobsOpt = None,
+                 config: ConfigOpt = None,
+                 force: ForceOpt = False,
+                 as_json: JsonOpt = False
                  ) -> None:
     """Identify the child model on the identification test (paper §4, eq. 7)."""
     from . import config as cfgmod
     from .stages import identify
 
     emit(identify.run(archive, config=cfgmod.load(config).identify, model=model, force=force,
-                      scheduler=scheduler), as_json=as_json)
+                      scheduler=scheduler, jobs=jobs), as_json=as_json)
 
 
 # --------------------------------------------------------------------------- validate
 @app.command("validate")
 @guarded
-def validate_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+def validate_cmd(archive: ArchiveArg,
                  reproduction: Optional[Path] = typer.Option(
                      None, "--reproduction", help="Also write the reproduction report "
                                                   "(Markdown) to this file."),
                  figures: Optional[Path] = typer.Option(
                      None, "--figures", help="Also draw paper Figs. 5-8 (PNG) into this folder."),
-                 config: Optional[Path] = typer.Option(None, "--config",
-                                                       help="TOML config file."),
-                 force: bool = typer.Option(False, "--force", help="Rerun even if current."),
-                 as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+                 config: ConfigOpt = None,
+                 force: ForceOpt = False,
+                 as_json: JsonOpt = False
                  ) -> None:
     """Validate the identified models on every drop height (paper §4, Figs. 5-8)."""
     from . import config as cfgmod
+    from .io import archive as arc
+    from .reporting import validate as report_validate
     from .stages import validate
 
-    emit(validate.run(archive, config=cfgmod.load(config).validate, force=force,
-                      reproduction_out=reproduction, figures_out=figures), as_json=as_json)
+    out = validate.run(archive, config=cfgmod.load(config).validate, force=force)
+    if figures is not None:
+        out["figures"] = [str(p) for p in report_validate.figures(archive, out_dir=figures)]
+    if reproduction is not None:
+        arc.write_text_atomic(reproduction, report_validate.reproduction(archive))
+        out["reproduction"] = str(reproduction)
+    emit(out, as_json=as_json)
 
 
 # --------------------------------------------------------------------------- screen
 @app.command("screen")
 @guarded
-def screen_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
-               config: Optional[Path] = typer.Option(None, "--config", help="TOML config file."),
-               force: bool = typer.Option(False, "--force", help="Rerun even if current."),
-               as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+def screen_cmd(archive: ArchiveArg,
+               config: ConfigOpt = None,
+               force: ForceOpt = False,
+               as_json: JsonOpt = False
                ) -> None:
     """Screen trials: impact instant, impact angle, limb contact (paper §2)."""
     from . import config as cfgmod
@@ -369,13 +407,13 @@ def screen_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."
 # --------------------------------------------------------------------------- peaks
 @app.command("peaks")
 @guarded
-def peaks_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+def peaks_cmd(archive: ArchiveArg,
               truth: Optional[Path] = typer.Option(
                   None, "--truth", help="A synthetic session's truth.json: also report bias "
                                         "and spread of both estimates against the true peaks."),
-              config: Optional[Path] = typer.Option(None, "--config", help="TOML config file."),
-              force: bool = typer.Option(False, "--force", help="Rerun even if current."),
-              as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+              config: ConfigOpt = None,
+              force: ForceOpt = False,
+              as_json: JsonOpt = False
               ) -> None:
     """Points A-D and peak impact force per accepted trial; Table 1 per test (paper §2)."""
     from . import config as cfgmod
@@ -399,11 +437,10 @@ def peaks_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5).")
 # --------------------------------------------------------------------------- represent
 @app.command("represent")
 @guarded
-def represent_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
-                  config: Optional[Path] = typer.Option(None, "--config",
-                                                        help="TOML config file."),
-                  force: bool = typer.Option(False, "--force", help="Rerun even if current."),
-                  as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+def represent_cmd(archive: ArchiveArg,
+                  config: ConfigOpt = None,
+                  force: ForceOpt = False,
+                  as_json: JsonOpt = False
                   ) -> None:
     """Average, envelope and representative trial per test (paper §2, Fig. 2)."""
     from . import config as cfgmod
@@ -416,15 +453,15 @@ def represent_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5
 # --------------------------------------------------------------------------- figures
 @app.command("figures")
 @guarded
-def figures_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+def figures_cmd(archive: ArchiveArg,
                 out: Path = typer.Option(..., "--out", help="Folder for the PNG files."),
                 trial: Optional[str] = typer.Option(None, "--trial",
                                                     help="Trial of Fig. 1 (default: a "
                                                          "representative trial)."),
-                as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+                as_json: JsonOpt = False
                 ) -> None:
     """Draw paper Fig. 1 (impact phases, polynomial) and Fig. 2 (envelopes) as PNG."""
-    from .stages import figures
+    from .reporting import figures
 
     emit(figures.run(archive, out=out, trial=trial), as_json=as_json)
 
@@ -456,8 +493,8 @@ def simulate_cmd(
         duration: Optional[float] = typer.Option(None, "--duration",
                                                  help="Simulated time after contact, s."),
         out: Optional[Path] = typer.Option(None, "--out", help="Write the history (.h5|.csv)."),
-        config: Optional[Path] = typer.Option(None, "--config", help="Config TOML."),
-        as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")) -> None:
+        config: ConfigOpt = None,
+        as_json: JsonOpt = False) -> None:
     """Simulate one fall with the contact model (paper §3) and its rigid-ground twin."""
     import dataclasses
 
@@ -479,22 +516,26 @@ def simulate_cmd(
 # --------------------------------------------------------------------------- diagnose
 @app.command("diagnose")
 @guarded
-def diagnose_cmd(archive: Path = typer.Argument(..., help="Session archive (.h5)."),
+def diagnose_cmd(archive: ArchiveArg,
                  baseline: Optional[str] = typer.Option(
                      None, "--baseline", help="rigid | linear | bilinear (default: config)."),
                  report: Optional[Path] = typer.Option(
                      None, "--report", help="Folder for the figures (PNG)."),
-                 config: Optional[Path] = typer.Option(None, "--config", help="TOML config file."),
-                 force: bool = typer.Option(False, "--force", help="Re-run even if current."),
-                 as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")
+                 config: ConfigOpt = None,
+                 force: ForceOpt = False,
+                 as_json: JsonOpt = False
                  ) -> None:
     """Where the model-measurement gap lies, which named effect causes it, how far it shrinks."""
     from . import config as cfgmod
+    from .reporting import diagnose as diagnose_report
     from .stages import diagnose
 
-    emit(diagnose.run(archive, config=cfgmod.load(config).diagnose, baseline=baseline,
-                      force=force, report=report), as_json=as_json,
-         text=diagnose.format_verdict)
+    cfg = cfgmod.load(config)
+    summary = diagnose.run(archive, config=cfg.diagnose, identify=cfg.identify,
+                           baseline=baseline, force=force)
+    if report is not None:
+        diagnose_report.write_report(archive, report, baseline=summary["baseline"])
+    emit(summary, as_json=as_json, text=diagnose_report.format_verdict)
 
 
 @app.command("diagnose-check")
@@ -511,11 +552,15 @@ def diagnose_check_cmd(
         repetitions: str = typer.Option("8,4", "--repetitions",
                                         help="Repetitions per session: 'N_T02_T04,N_OTHER'."),
         jobs: int = typer.Option(1, "--jobs", help="Worker processes."),
-        config: Optional[Path] = typer.Option(None, "--config", help="TOML config file."),
-        as_json: bool = typer.Option(False, "--json", help="Print one JSON document.")) -> None:
+        scheduler: Optional[str] = typer.Option(
+            None, "--scheduler", help="Where the cases run: 'inprocess', 'processes' (the "
+                                      "default with --jobs > 1), 'local' (dask "
+                                      "LocalCluster of --jobs workers) or tcp://HOST:PORT."),
+        config: ConfigOpt = None,
+        as_json: JsonOpt = False) -> None:
     """Injection-recovery proof: does the diagnosis name the effect that was switched on?"""
     from . import config as cfgmod
-    from .stages import diagnose_check as dc
+    from .workflows import diagnose_check as dc
 
     strs = [s.strip() for s in strengths.split(",") if s.strip()]
     effs = [e.strip() for e in effects.split(",") if e.strip()] if effects else None
@@ -528,7 +573,7 @@ def diagnose_check_cmd(
     result = dc.check(strengths=strs, seeds=seeds, effects=effs,
                       pairs=dc.DEFAULT_PAIRS if pairs else (), null=null,
                       config=cfgmod.load(config), repetitions=_parse_repetitions(repetitions),
-                      jobs=jobs, progress=tell)
+                      jobs=jobs, scheduler=scheduler, progress=tell)
     emit(result, as_json=as_json, text=dc.format_check)
 
 
@@ -542,7 +587,7 @@ def reproduction_cmd(
         out: Path = typer.Option(Path("docs/reproduction.md"), "--out",
                                  help="Markdown file to write.")) -> None:
     """Write the reproduction report: this project's numbers beside the paper's."""
-    from .stages import reproduction
+    from .reporting import markdown as reproduction
 
     path = reproduction.write(archive, out, floors_archive=floors_archive)
     typer.echo(f"wrote {path}")

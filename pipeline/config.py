@@ -67,6 +67,12 @@ class ScreenConfig:
     """Onset threshold: this many baseline noise standard deviations above the baseline."""
     baseline_s: float = 0.1
     """Length of the pre-impact baseline window used to measure noise, in s."""
+    tare_s: float = 0.1
+    """The tare: every stage after screen subtracts the mean vertical force over this
+    pre-impact stretch (ending ``tare_guard_s`` before the impact instant), in s."""
+    tare_guard_s: float = 0.002
+    """Gap between the end of the tare stretch and the impact instant, in s, so that
+    neither the onset nor an anti-alias filter's pre-ringing leaks into the tare."""
     edge_order: int = 2
     """Order of the rising-edge polynomial back-extrapolated to the baseline (fallback onset)."""
     edge_samples: int = 3
@@ -123,26 +129,32 @@ class IdentifyConfig:
     """Identification of the child model (paper §4, eq. 7)."""
 
     identification_test: str = "T02"
+    """The test (drop height) whose representative trial the model is identified on
+    (paper: 0.2 m); the other tests validate it."""
     window_s: float = 0.010
     """Cost window after impact start, in s (paper: the first 10 ms, 10 samples at 1 kHz)."""
-    baseline_s: float = 0.1
-    """Pre-impact stretch whose mean force is the tare, in s."""
-    baseline_guard_s: float = 0.002
-    """Gap between the end of the tare stretch and the impact instant, in s."""
     mass_range_frac: tuple[float, float] = (0.25, 1.0)
     """Child mass range as fractions of the dummy mass (session.toml [dummy] mass_kg)."""
     freq_range_hz: tuple[float, float] = (5.0, 200.0)
+    """Child natural frequency range searched, in Hz."""
     zeta_range: tuple[float, float] = (0.01, 0.70)
+    """Child damping ratio range searched (-)."""
     mass_step_frac: float = 0.01
+    """Step of the exhaustive linear grid in child mass, as a fraction of the dummy mass."""
     freq_step_hz: float = 1.0
+    """Step of the exhaustive linear grid in child natural frequency, in Hz."""
     zeta_step: float = 0.01
+    """Step of the exhaustive linear grid in child damping ratio (-)."""
     x_bl_range_frac: tuple[float, float] = (0.25, 0.75)
     """Bilinear stiffness break point as fractions of the linear model's x_max."""
     v_bl_range_frac: tuple[float, float] = (0.25, 0.75)
     """Bilinear damping break point as fractions of the linear model's v_max."""
     alpha_k_range: tuple[float, float] = (0.25, 5.0)
+    """Bilinear stiffness ratio range (stiffness past x_bl over k1, -)."""
     alpha_c_range: tuple[float, float] = (0.25, 5.0)
+    """Bilinear damping ratio range (damping past v_bl over c1, -)."""
     dt: float = 1e-5
+    """Newmark time step of the identification simulations, in s."""
     coupling: str = "staggered"
     """The paper's agent-based scheme by default; 'monolithic' also available."""
     g: float = 9.81
@@ -154,6 +166,7 @@ class IdentifyConfig:
     bilinear_popsize: int = 20
     """Population per restart = popsize x 7 parameters."""
     bilinear_maxiter: int = 300
+    """Largest number of differential-evolution generations per restart."""
     fit_time_offset: bool = False
     """Also fit a shift of the impact instant in the local refinement (the reported
     parameters then come from that fit; the effect is reported either way)."""
@@ -164,9 +177,13 @@ class IdentifyConfig:
     rep_mass_step_frac: float = 0.04
     """Coarser linear grid used per repetition (then refined locally)."""
     rep_freq_step_hz: float = 4.0
+    """Frequency step of that coarser per-repetition grid, in Hz."""
     rep_zeta_step: float = 0.04
+    """Damping-ratio step of that coarser per-repetition grid (-)."""
     rep_bilinear_popsize: int = 6
+    """Bilinear differential-evolution population per repetition (x 7 parameters)."""
     rep_bilinear_maxiter: int = 60
+    """Bilinear differential-evolution generations per repetition."""
     chunk_size: int = 65536
     """Parameter sets per unit of work (identical chunks locally and on a cluster)."""
 
@@ -185,7 +202,11 @@ class ValidateConfig:
 
 @dataclass(frozen=True)
 class DiagnoseConfig:
-    """Sim-to-real gap diagnosis (``pipeline diagnose``; see pipeline/stages/diagnose.py)."""
+    """Sim-to-real gap diagnosis (``pipeline diagnose``; see pipeline/stages/diagnose.py).
+
+    The only source of the diagnosis' settings (:func:`pipeline.model.diagnosis.settings`).
+    It also uses the ``[identify]`` search ranges and ``g``, the ``[screen]`` tare and the
+    plate's own sample rate."""
 
     baseline: str = "linear"
     """Model the gap is measured against: 'rigid', 'linear' or 'bilinear'."""
@@ -200,9 +221,6 @@ class DiagnoseConfig:
     """Samples after the impact start the gap is measured on (every trial), in s."""
     pre_s: float = 0.003
     """Samples before the impact start included in the gap (phase 'before A'), in s."""
-    noise_s: float = 0.080
-    """Pre-impact stretch (ending ``noise_guard_s`` before impact) giving tare and noise."""
-    noise_guard_s: float = 0.002
     ident_trials: int = 5
     """Identification data: the identification test's representative trial plus the
     accepted repetitions closest to the test's average, this many in all (1: the
@@ -231,6 +249,10 @@ class DiagnoseConfig:
     de_tol: float = 1e-3
     """Differential evolution convergence tolerance (relative spread of the population's
     costs)."""
+    restarts: int = 2
+    """Independent differential-evolution runs per fit (seeds ``seed``, ``seed + 1``, ...),
+    each refined locally; the best is kept. One run can stall in a worse basin of the
+    augmented models (observed: a bilinear refit 12 % above a point it could reach)."""
     jobs: int = 2
     """Worker processes fitting a round's candidates in parallel (1: in this process; the
     result is the same, every fit is seeded)."""
@@ -255,7 +277,7 @@ class FloorsConfig:
     Six sweeps, each over the human grid (mass x frequency) and one swept parameter:
     (a, b) human damping ratio, (c, d) floor mass, (e, f) floor frequency, for the
     lightweight building floor (a, c, e) and the raised floor (b, d, f). Checked by
-    :func:`pipeline.stages.floors.validate`.
+    :func:`pipeline.model.floors.validate`.
     """
 
     height_m: float = 0.5

@@ -5,7 +5,7 @@ with the contact onset located exactly, smooth bilinear switching evaluated on t
 state): a different, finer model than the Newmark kernel being fitted. On top of it a
 sensor chain: a tare offset, white noise, 16-bit-style quantisation, and the impact at a
 random instant between the 1 kHz samples. The archive is written with the archive's own
-writers (screen/peaks/represent groups by hand), so these tests do not depend on the
+writers (screen/peaks/represent groups and a screen stage record by hand), so these tests do not depend on the
 readers or the screen/represent stages.
 """
 
@@ -25,6 +25,8 @@ G = 9.81
 DUMMY = 0.35
 PLATE = {"model": "AMTI BP400600", "natural_frequency_hz": 370.0, "damping_ratio": 0.01,
          "top_mass_kg": 15.0}
+#: The tare screen records per trial (the defaults of ``[screen] tare_s, tare_guard_s``).
+TARE_S, TARE_GUARD_S = 0.1, 0.002
 HEIGHTS = {"T01": 0.3, "T02": 0.5, "T03": 0.7, "T04": 0.9, "T05": 1.1}
 
 
@@ -95,9 +97,13 @@ def make_archive(path: Path, *, body: dict | None = None, reps: int = 3, seed: i
             g = f["trials"][tr.trial_id]
             arc.write_dict(g.create_group("screen"), {
                 "accepted": True, "verdict": "accepted", "reasons": [],
-                "impact_time_s": t0 + impact_error_s, "angle_deg": 1.0})
+                "impact_time_s": t0 + impact_error_s, "angle_deg": 1.0,
+                "tare_s": TARE_S, "tare_guard_s": TARE_GUARD_S})
             arc.write_dict(g.create_group("peaks"), {
                 "F_max_poly": peak, "F_B": float(np.max(fz)), "F_max_pulse": peak})
+        arc.write_stage_record(f, "screen", config={"tare_s": TARE_S,
+                                                    "tare_guard_s": TARE_GUARD_S},
+                               input_hash="written by tests/_identify_data.py")
         for test in tests:
             tid = f"{test}_01"
             g = f.require_group("tests").create_group(test).create_group("represent")

@@ -2,7 +2,8 @@
 
 Built with the archive's own writers (not through ingest), so that the tests of the
 consumers of the archive do not depend on the readers and know every value exactly.
-Stage groups are optional: ``stages`` lists which ones to add.
+Stage groups are optional: ``stages`` lists which ones to add. Each group has the layout
+the real stage writes (the keys its readers use), with small known values.
 """
 
 from __future__ import annotations
@@ -47,6 +48,29 @@ def make_trial(tid: str, test: str, height: float, *, impact_s: float, seed: int
                                            "source": f"{tid}.c3d", "sha256": "0" * 64})
 
 
+#: A diagnosis document with every key its readers use (schemas/diagnose.schema.json).
+DIAGNOSIS = {
+    "baseline": "linear",
+    "gap": {"metric": "rms", "value": 6.0, "ratio_to_noise": 30.0, "noise_floor": 0.2,
+            "n_trials": 2},
+    "located": {"height_trend": {"amplitude_dependent": False},
+                "phase_by_height": {"0.5": {"before_A": 0.0, "compression": 0.6,
+                                            "restitution": 0.3, "plate_oscillation": 0.1}},
+                "height": {"0.5": {"energy_share": 1.0}}},
+    "ranking": [{"effect": "plate_parameters", "status": "fitted", "gap_before": 6.0,
+                 "gap_after": 1.2, "shrink_pct": 80.0, "effect_params": {"scale": 1.1}},
+                {"effect": "bilinear_body", "status": "fitted", "gap_before": 6.0,
+                 "gap_after": 5.0, "shrink_pct": 16.7, "effect_params": {}}],
+    "verdict": {"effects": ["plate_parameters"], "remaining_gap": 1.2,
+                "remaining_gap_to_noise": 6.0, "stopped_because": "no candidate shrinks more",
+                "where": {"phase": "compression", "phase_share": 0.6, "band": "low",
+                          "band_share": 0.7},
+                "steps": [{"effect": "plate_parameters", "gap_after": 1.2, "gap_to_noise": 6.0}],
+                "evidence": []},
+    "final_fit": {"effects": ["plate_parameters"]},
+    "settings": {"min_shrink_pct": 10.0}}
+
+
 def make_archive(path: Path, *, stages: tuple[str, ...] = ("screen", "peaks", "represent",
                                                            "identify", "diagnose")) -> Path:
     """Write the tiny archive: 3 read trials (T01, T02 x2) and one failed trial."""
@@ -74,7 +98,7 @@ def make_archive(path: Path, *, stages: tuple[str, ...] = ("screen", "peaks", "r
                     "accepted": ok, "verdict": "accepted" if ok else "rejected",
                     "reasons": [] if ok else ["angle 7.2 deg > 5 deg"],
                     "impact_time_s": 0.1 + 0.0003 * i, "angle_deg": 1.0 + 3.1 * i,
-                    "limb_evidence": {}})
+                    "limb_evidence": {}, "tare_s": 0.09, "tare_guard_s": 0.002})
             if "peaks" in stages and i != 2:
                 imp = 0.1 + 0.0003 * i
                 arc.write_dict(arc.replace_group(g, "peaks"), {
@@ -90,25 +114,32 @@ def make_archive(path: Path, *, stages: tuple[str, ...] = ("screen", "peaks", "r
                 mean = 100 * np.exp(-((tt - 0.004) / 0.003) ** 2)
                 arc.write_dict(f.require_group("tests").require_group(test).require_group(
                     "represent"), {"t": tt, "mean": mean, "lower": mean - 5, "upper": mean + 5,
-                                   "representative": rep, "impact_time_s": imp,
+                                   "traces": np.vstack([mean + 1.0]), "trials": [rep],
+                                   "n_trials": 1, "representative": rep, "impact_time_s": imp,
                                    "distances": {rep: 1.5}})
             arc.write_stage_record(f, "represent", config={}, input_hash="h-represent")
         if "identify" in stages:
             for model, scale in (("linear", 1.0), ("bilinear", 1.05)):
                 g = f.require_group("identify").require_group(model)
-                arc.write_dict(g, {"mass": 0.21, "stiffness": 4.0e4, "damping": 12.0,
-                                   "cost": 10.0 * scale})
+                arc.write_dict(g, {
+                    "test": "T02", "trial": "T02_02", "names": ["mass", "stiffness", "damping"],
+                    "parameters": {"mass": 0.21, "stiffness": 4.0e4, "damping": 12.0},
+                    "cost": 10.0 * scale, "n_samples": 12, "time_offset_fitted": False,
+                    "time_offset_s": 0.0, "offset_study": {"fitted": False}, "x_max": 0.004,
+                    "v_max": 2.9, "seconds": 0.5, "rms_residual_n": 0.9, "noise_sd_n": 0.2,
+                    "at_bounds": [], "offset_at_bound": False})
                 th = np.arange(0, 0.0151, 0.0005)
-                h = g.require_group("history").require_group("T02")
-                arc.write_dict(h, {"t": th, "plate_force": scale * 140 * np.sin(
-                    np.pi * np.clip(th / 0.008, 0, 1)),
-                    "child_force": scale * 150 * np.sin(np.pi * np.clip(th / 0.008, 0, 1))})
-            arc.write_stage_record(f, "identify", config={}, input_hash="h-identify")
+                for test, h_m in (("T01", 0.3), ("T02", 0.5)):  # a stored history per test
+                    h = g.require_group("history").require_group(test)
+                    arc.write_dict(h, {"t": th, "plate_force": h_m / 0.5 * scale * 140 * np.sin(
+                        np.pi * np.clip(th / 0.008, 0, 1)),
+                        "child_force": h_m / 0.5 * scale * 150 * np.sin(
+                            np.pi * np.clip(th / 0.008, 0, 1))})
+                arc.write_stage_record(f, f"identify_{model}", config={"model": model},
+                                       input_hash="h-identify")
         if "diagnose" in stages:  # the diagnose stage's layout: /diagnose/<baseline>
             g = f.require_group("diagnose").require_group("linear")
-            g.attrs["summary__json"] = arc.dumps({
-                "baseline": "linear", "verdict": {"effects": ["plate_parameters"],
-                                                  "remaining_gap": 1.2}})
+            g.attrs["summary__json"] = arc.dumps(DIAGNOSIS)
             th = np.arange(-0.002, 0.0101, 0.001)
             c = g.require_group("curves").require_group("0.5")
             c.attrs["trial_id"] = "T02_02"

@@ -17,7 +17,10 @@ from typer.testing import CliRunner
 from pipeline import config as cfgmod
 from pipeline.cli import app
 from pipeline.errors import ArchiveError, ConfigError
-from pipeline.stages import diagnose, diagnose_check
+from pipeline.reporting.diagnose import format_verdict
+from pipeline.stages import diagnose, ingest, peaks, represent, screen
+from pipeline.synth import SynthConfig, generate
+from pipeline.workflows import diagnose_check
 
 SCHEMA = json.loads((Path(__file__).parents[1] / "schemas" / "diagnose.schema.json")
                     .read_text())
@@ -57,7 +60,7 @@ def test_null_case_names_no_effect(null_case):
     s = diagnose.summary(archive, baseline="linear")
     jsonschema.validate(s, SCHEMA)
     assert s["verdict"]["effects"] == []
-    assert "no named effect explains the gap" in diagnose.format_verdict(s)
+    assert "no named effect explains the gap" in format_verdict(s)
     # every accepted trial is located, phases and bands are complete partitions
     loc = s["located"]
     assert loc["n_trials"] + len(s["excluded_trials"]) == s["n_accepted"]
@@ -132,3 +135,46 @@ def test_check_cases_and_confusion_matrix():
     assert diagnose_check._accuracy(fake)["accuracy"] == pytest.approx(2 / 3)
     with pytest.raises(ConfigError, match="unknown effect 'twobody'"):
         diagnose_check.cases(effects=["twobody"])
+
+
+def test_a_2khz_session_is_diagnosed_at_2khz(tmp_path):
+    """The plate's real rate reaches the diagnosis: on a 2 kHz session the bands end at
+    its Nyquist frequency (1 kHz) and the ISO/TS 18571 step is 0.5 ms (not 1 kHz's)."""
+    session = generate(tmp_path / "session", seed=21, effects={}, tests=["T02", "T04"],
+                       repetitions=4, config=SynthConfig(plate_rate_hz=2000.0))
+    archive = tmp_path / "archive.h5"
+    cfg = cfgmod.from_dict({"diagnose": {"popsize": 6, "maxiter": 15, "refine_maxiter": 60,
+                                         "max_effects": 1, "jobs": 1, "ident_trials": 2,
+                                         "candidates": ["sensor_bandwidth"]}})
+    ingest.run(session, out=archive, config=cfg.ingest, force=True)
+    screen.run(archive, config=cfg.screen, force=True)
+    peaks.run(archive, config=cfg.peaks, force=True)
+    represent.run(archive, config=cfg.represent, force=True)
+    s = diagnose.run(archive, config=cfg.diagnose, identify=cfg.identify, force=True)
+    jsonschema.validate(s, SCHEMA)
+    loc = s["located"]
+    assert s["settings"]["rate"] == 2000.0
+    assert loc["rate_hz"] == 2000.0 and loc["sample_step_s"] == pytest.approx(5e-4)
+    edges = [hi for bands in loc["bands_hz"].values() for _, hi in bands]
+    assert max(edges) == pytest.approx(1000.0)
+    # the window holds the 2 kHz samples: (pre + eval) * rate + 1 per trial
+    n_per_trial = (cfg.diagnose.pre_s + cfg.diagnose.eval_window_s) * 2000.0
+    assert s["gap"]["n_samples"] / s["gap"]["n_trials"] == pytest.approx(n_per_trial, abs=1)
+    # the [identify] ranges are the searched ones, recorded with the settings
+    assert s["settings"]["freq_range_hz"] == list(cfg.identify.freq_range_hz)
+
+
+def test_mixed_plate_rates_are_refused(plate_case, monkeypatch):
+    """Trials at different plate rates: a clear error naming the rates, not a silent one."""
+    _, archive = plate_case
+    real = diagnose.trial_data
+    seen = []
+
+    def fake(view, tid, **kw):
+        tr, rate = real(view, tid, **kw)
+        seen.append(tid)
+        return tr, (2000.0 if len(seen) == 1 else rate)
+
+    monkeypatch.setattr(diagnose, "trial_data", fake)
+    with pytest.raises(ArchiveError, match=r"different plate rates \(1000 Hz: .*; 2000 Hz: "):
+        diagnose.run(archive, config=FAST.diagnose, force=True)

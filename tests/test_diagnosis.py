@@ -1,37 +1,56 @@
 """Tests of pipeline.model.diagnosis: alignment, selection rules, evidence, a known fit."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from pipeline.config import DiagnoseConfig, IdentifyConfig
 from pipeline.errors import ModelError
 from pipeline.model import diagnosis as dg
 from pipeline.model import effects as fx
 from pipeline.model import residuals as res
 
 CTX = fx.ModelContext(dummy_mass=0.35, plate_mass=15.0, plate_freq_hz=370.0, plate_zeta=0.01)
+ST = dg.settings(DiagnoseConfig(), IdentifyConfig(), rate_hz=1000.0)
+"""The default settings on a 1 kHz plate."""
 
 
-def test_kinematic_evidence_and_head_speed():
-    """Marker free fall: the fitted speed is exact for noise-free parabolic data, and a
-    5 % deficit is flagged while none is not."""
-    from types import SimpleNamespace
+def test_settings_come_from_the_config_sections_only():
+    """Every setting is the config's value (no second set of defaults); the rate is the
+    plate's, and a bad one is refused."""
+    cfg = DiagnoseConfig(popsize=9, jobs=3, candidates=["two_body"])
+    st = dg.settings(cfg, IdentifyConfig(g=9.7), rate_hz=2000.0)
+    assert (st.popsize, st.jobs, st.candidates, st.g, st.rate) == (9, 3, ("two_body",), 9.7,
+                                                                   2000.0)
+    assert (st.fit_window, st.eval_window, st.pre, st.max_shift) == (
+        cfg.fit_window_s, cfg.eval_window_s, cfg.pre_s, cfg.max_shift_s)
+    with pytest.raises(TypeError):
+        dg.Settings()  # no defaults of its own
+    with pytest.raises(ModelError, match="plate sample rate must be positive, got 0"):
+        dg.settings(cfg, IdentifyConfig(), rate_hz=0)
 
-    from pipeline.model import diagnosis as dg
-    from pipeline.stages.diagnose import head_speed
 
-    g, v, t_imp = 9.81, 3.0, 0.3
-    t = np.arange(0, 0.6, 0.01)
-    tau = t - t_imp
-    z = 0.1 - v * tau - 0.5 * g * tau ** 2
-    pts = np.column_stack([np.zeros_like(z), np.zeros_like(z), z])
-    mk = type("M", (), {"time": t, "data": {"LFHD": pts, "RFHD": pts},
-                        "__getitem__": lambda self, k: self.data[k]})()
-    assert head_speed(SimpleNamespace(markers=mk), t_imp) == pytest.approx(v, rel=1e-9)
-    assert np.isnan(head_speed(SimpleNamespace(markers=None), t_imp))
+def test_identify_ranges_reach_the_model_coordinates():
+    """The base and bilinear search ranges are the [identify] ones (ctx.search)."""
+    idc = IdentifyConfig(mass_range_frac=(0.3, 0.9), freq_range_hz=(80.0, 150.0),
+                         x_bl_range_frac=(0.2, 0.6), alpha_k_range=(0.5, 3.0))
+    ctx = replace(CTX, search=idc)
+    c = {c.name: c for c in fx.ModelSpec.baseline("bilinear").coordinates(ctx)}
+    assert (c["mass_frac"].lo, c["mass_frac"].hi) == (0.3, 0.9)
+    # the neutral start is clipped into a range that excludes it
+    assert (c["freq_hz"].lo, c["freq_hz"].hi, c["freq_hz"].neutral) == (80.0, 150.0, 80.0)
+    assert (c["x_bl_frac"].lo, c["x_bl_frac"].hi) == (0.2, 0.6)
+    assert (c["alpha_k"].lo, c["alpha_k"].hi) == (0.5, 3.0)
+    d = {c.name: c for c in fx.ModelSpec.baseline("bilinear").coordinates(CTX)}
+    assert (d["zeta"].lo, d["zeta"].hi) == IdentifyConfig().zeta_range
 
+
+def test_kinematic_evidence():
+    """A 5 % deficit of the marker speed is flagged while none is not."""
+    g = 9.81
     rng = np.random.default_rng(6)
 
     def trials(ratio):
@@ -42,19 +61,19 @@ def test_kinematic_evidence_and_head_speed():
                                     np.zeros(4), s))
         return out
 
-    assert dg.kinematic_evidence(trials(0.95))["detected"]
-    assert not dg.kinematic_evidence(trials(1.0))["detected"]
-    assert dg.kinematic_evidence(trials(0.95)[:2])["speed_ratio"] is None
+    assert dg.kinematic_evidence(trials(0.95), g=g, z=3.0)["detected"]
+    assert not dg.kinematic_evidence(trials(1.0), g=g, z=3.0)["detected"]
+    assert dg.kinematic_evidence(trials(0.95)[:2], g=g, z=3.0)["speed_ratio"] is None
 
 
-def _trial(spec, x, *, height, phase, tau=0.0, settings=dg.Settings(), tid="a", noise=0.0,
+def _trial(spec, x, *, height, phase, tau=0.0, tid="a", noise=0.0,
            rng=None):
     """Samples of the kernel model itself at a sub-sample phase (an optimiser test: the
     physics is tested against the generator in test_diagnose)."""
     t = (np.arange(-3, 26) - phase) * 1e-3
     tr = dg.TrialData(tid, "T02", height, t, np.zeros(t.size), 0.0, 0.002, 0.006,
                       np.zeros(10))
-    sim = dg.Simulator(spec, CTX, dg.Settings(max_shift=0.0))
+    sim = dg.Simulator(spec, CTX, replace(ST, max_shift=0.0))
     y = sim.predict(np.asarray(x), [dg.TrialData(tid, "T02", height, t + tau, t * 0, 0, 0,
                                                  0, np.zeros(10))])[0]
     if noise:
@@ -65,7 +84,7 @@ def _trial(spec, x, *, height, phase, tau=0.0, settings=dg.Settings(), tid="a", 
 def test_rss_and_predict_agree_and_fit_recovers_a_known_model():
     spec = fx.ModelSpec.baseline("linear")
     truth = [0.6, 70.0, 0.25]
-    st = dg.Settings(popsize=10, maxiter=40, refine_maxiter=300)
+    st = replace(ST, popsize=10, maxiter=40, refine_maxiter=300)
     trials = [_trial(spec, truth, height=0.5, phase=p, tau=1e-4, tid=f"t{i}")
               for i, p in enumerate((0.2, 0.55, 0.8))]
     sim = dg.Simulator(spec, CTX, st)
@@ -85,7 +104,7 @@ def test_paired_t_and_selection_rules():
     assert dg._paired_t(np.array([1.0, 1.0, 1.0])) == math.inf
     assert dg._paired_t(np.array([1.0, -1.0, 0.0])) == pytest.approx(0.0)
     noise = res.NoiseFloor(sigma=0.25, tau=1.0, n=1000)
-    st = dg.Settings()
+    st = ST
     gap = {"sse": 1e4, "n": 500}
     good = {"status": "fitted", "effect": "x", "beyond_noise": True, "consistent": True,
             "shrink_pct": 30.0, "trial_t": 8.0, "sse_reduction_N2": 5e3,
@@ -166,11 +185,11 @@ def test_kinematic_basis_establishes_impact_velocity():
                   "noise_threshold_N2": 10.0}
     assert dg.best_candidate([by_gap, by_markers])["effect"] == "impact_velocity"
     assert dg.best_candidate([by_gap, {**by_markers, "basis": dg.GAP_BASIS}]) is by_gap
-    ok, why = dg.selected(by_markers, gap, noise=noise, settings=dg.Settings())
+    ok, why = dg.selected(by_markers, gap, noise=noise, settings=ST)
     assert ok and "established by direct measurement (kinematics)" in why
     # the same entry judged by the gap is rejected (within what noise explains)
     ok, why = dg.selected({**by_markers, "basis": dg.GAP_BASIS}, gap, noise=noise,
-                          settings=dg.Settings())
+                          settings=ST)
     assert not ok and "within what noise explains" in why
 
 
@@ -180,7 +199,7 @@ def test_better_incumbent_moves_the_current_model_to_a_candidates_nested_optimum
     not credited to the effect); a worse one changes nothing."""
     spec = fx.ModelSpec.baseline("linear")
     truth = [0.6, 70.0, 0.25]
-    st = dg.Settings()
+    st = ST
     ident = tuple(_trial(spec, truth, height=0.5, phase=p, tid=f"i{k}")
                   for k, p in enumerate((0.2, 0.7)))
     held = (_trial(spec, truth, height=0.9, phase=0.4, tid="h"),)
@@ -206,3 +225,19 @@ def test_better_incumbent_moves_the_current_model_to_a_candidates_nested_optimum
     assert_allclose(new.cost, sim.rss(np.array([truth]), ident, stop=st.fit_window)[0],
                     rtol=1e-9, atol=1e-9)
     assert dg.better_incumbent(prob, new, [cand], settings=st) is None
+
+
+def test_restarts_keep_the_best_refined_run():
+    """A fit with restarts includes the single run (same first seed) and keeps the best
+    refined point: never worse, and each extra run is counted in the evaluations."""
+    spec = fx.ModelSpec.baseline("linear")
+    rng = np.random.default_rng(5)
+    trials = [_trial(spec, [0.6, 70.0, 0.25], height=0.5, phase=p, tid=f"t{i}", noise=0.3,
+                     rng=rng) for i, p in enumerate((0.3, 0.7))]
+    one = replace(ST, popsize=4, maxiter=6, refine_maxiter=20, restarts=1, max_shift=0.0)
+    f1 = dg.fit(spec, trials, ctx=CTX, settings=one)
+    f2 = dg.fit(spec, trials, ctx=CTX, settings=replace(one, restarts=2))
+    assert f2.cost <= f1.cost
+    assert f2.n_evaluations > f1.n_evaluations
+    with pytest.raises(ModelError, match=r"restarts must be >= 1, got 0"):
+        dg.fit(spec, trials, ctx=CTX, settings=replace(one, restarts=0))

@@ -15,6 +15,7 @@ from pipeline.errors import ArchiveError
 from pipeline.io import archive as arc
 from pipeline.io import mcaplog
 from pipeline.stages import export
+from pipeline.stages._common import ArchiveView
 
 from _tiny_archive import make_archive
 
@@ -79,9 +80,9 @@ def test_every_channel_count_and_value_round_trips(tiny, tmp_path):
         impact = arc.read_dict(f["trials"][rep]["screen"])["impact_time_s"]
         for model, group in (("linear", "identify/linear"), ("bilinear", "identify/bilinear")):
             h = arc.read_dict(f[group]["history"]["T02"])
-            msgs = got[f"/model/{model}"]
+            assert {m["trial_id"] for _, m in got[f"/model/{model}"]} == {"T01_01", rep}
+            msgs = [(t, m) for t, m in got[f"/model/{model}"] if m["trial_id"] == rep]
             assert len(msgs) == h["t"].size
-            assert all(m["trial_id"] == rep for _, m in msgs)
             np.testing.assert_array_equal([m["plate_force"] for _, m in msgs], h["plate_force"])
             np.testing.assert_array_equal([m["child_force"] for _, m in msgs], h["child_force"])
             assert_allclose([t for t, _ in msgs],
@@ -90,11 +91,14 @@ def test_every_channel_count_and_value_round_trips(tiny, tmp_path):
             tr = arc.read_trial(f, rep)
             t_rel = tr.plate.time - impact
             keep = (t_rel >= h["t"][0]) & (t_rel <= h["t"][-1])
-            res_msgs = got[f"/residual/{model}"]
+            res_msgs = [(t, m) for t, m in got[f"/residual/{model}"] if m["trial_id"] == rep]
             assert len(res_msgs) == int(keep.sum())
             meas = np.array([m["measured"] for _, m in res_msgs])
-            tare = tr.plate["Fz"][(tr.plate.time < impact - 0.002)
-                                  & (tr.plate.time >= impact - 0.102)].mean()
+            # the one tare (the fixture's screen recorded tare_s = 0.09 s ending
+            # tare_guard_s = 2 ms before impact)
+            tare = tr.plate["Fz"][(tr.plate.time <= impact - 0.002)
+                                  & (tr.plate.time >= impact - 0.092)].mean()
+            assert_allclose(tare, ArchiveView(f).tare(rep).level, rtol=1e-12)
             assert_allclose(meas, tr.plate["Fz"][keep] - tare, rtol=0, atol=1e-12)
             sim = np.interp(t_rel[keep], h["t"], h["plate_force"])
             assert_allclose([m["residual"] for _, m in res_msgs], meas - sim, rtol=0,
@@ -169,6 +173,15 @@ def test_archive_without_stage_groups_exports_raw_streams_only(tmp_path):
     res = export.run(p, out=tmp_path / "r.mcap")
     assert set(res["messages"]) == {"/trial", "/plate", "/markers", "/markers/scene", "/events"}
     assert res["messages"]["/events"] == 0 and res["models"] == []
+
+
+def test_a_representative_without_a_tare_stretch_is_an_error_not_a_zero_tare(tmp_path):
+    p = make_archive(tmp_path / "t.h5")
+    with arc.update(p) as f:  # a tare stretch longer than the recording before the impact
+        f["trials"]["T02_02"]["screen"].attrs["tare_guard_s"] = 0.5
+    with pytest.raises(ArchiveError, match="T02_02"):
+        export.run(p, out=tmp_path / "t.mcap")
+    assert not (tmp_path / "t.mcap").exists()
 
 
 def test_missing_archive_is_a_clear_error(tmp_path):

@@ -2,19 +2,35 @@
 
 The evaluators here are analytic functions with a known minimum, so the tests check the
 search machinery itself: exhaustive grid exactness, chunk-independence of the result,
-bounded local refinement, the population search and the statistics.
+bounded local refinement, the population search and the statistics. The spaces take the
+paper's ranges from :class:`pipeline.config.IdentifyConfig` (their one source). The tare
+and the cost window are the archive view's (tests/test_common*.py).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from pipeline.config import IdentifyConfig
 from pipeline.errors import ModelError
 from pipeline.model import identification as ident
 
 DUMMY = 0.35
+PAPER_RANGES = IdentifyConfig()
+
+
+def lin_space(**over):
+    return ident.space_of(dataclasses.replace(PAPER_RANGES, **over), "linear",
+                          dummy_mass=DUMMY)
+
+
+def bil_space(*, x_max, v_max):
+    return ident.space_of(PAPER_RANGES, "bilinear", dummy_mass=DUMMY, x_max=x_max,
+                          v_max=v_max)
 
 
 def quad_eval(target_si):
@@ -26,47 +42,21 @@ def quad_eval(target_si):
     return ev
 
 
-def test_cost_samples_tares_and_selects_ten_samples():
-    fs = 1000.0
-    t = np.arange(0, 0.5, 1 / fs)
-    t_imp = 0.2503
-    f = np.full_like(t, 7.5)  # offset the tare must remove
-    after = t > t_imp
-    f[after] += 100.0 * np.exp(-(t[after] - t_imp) / 0.004)
-    st, meas, tare = ident.cost_samples(t, f, impact_time=t_imp, window=0.010)
-    assert_allclose(tare, 7.5, rtol=0, atol=1e-12)
-    assert len(st) == 10
-    assert_allclose(st, np.arange(1, 11) / fs - 0.0003, atol=1e-12)
-    assert_allclose(meas, 100.0 * np.exp(-st / 0.004), rtol=1e-12)
-
-
-def test_cost_samples_errors_name_the_problem():
-    t = np.arange(0, 0.1, 1e-3)
-    with pytest.raises(ModelError, match="no samples in the 0.01 s after impact"):
-        ident.cost_samples(t, np.zeros_like(t), impact_time=0.2)
-    with pytest.raises(ModelError, match="no pre-impact baseline samples"):
-        ident.cost_samples(t, np.zeros_like(t), impact_time=0.0)
-    f = np.zeros_like(t)
-    f[60] = np.nan
-    with pytest.raises(ModelError, match="NaN in the plate force inside the cost window"):
-        ident.cost_samples(t, f, impact_time=0.055)
-
-
 def test_space_maps_modal_to_si():
-    sp = ident.linear_space(dummy_mass=DUMMY)
+    sp = lin_space()
     p = sp.to_kernel(np.array([[0.6, 70.0, 0.25]]))
     w = 2 * np.pi * 70.0
     assert_allclose(p["mass"], [0.21], rtol=1e-14)
     assert_allclose(p["stiffness"], [0.21 * w * w], rtol=1e-14)
     assert_allclose(p["damping"], [2 * 0.25 * 0.21 * w], rtol=1e-14)
-    b = ident.bilinear_space(dummy_mass=DUMMY, x_max=2e-3, v_max=3.0)
+    b = bil_space(x_max=2e-3, v_max=3.0)
     q = b.to_kernel(np.array([[0.6, 70.0, 0.25, 0.5, 0.25, 1.1, 0.5]]))
     assert_allclose([q["x_bl"][0], q["v_bl"][0], q["alpha_k"][0], q["alpha_c"][0]],
                     [1e-3, 0.75, 1.1, 0.5], rtol=1e-14)
     with pytest.raises(ModelError, match="bilinear space needs positive x_max and v_max"):
-        ident.bilinear_space(dummy_mass=DUMMY, x_max=0.0, v_max=1.0)
+        bil_space(x_max=0.0, v_max=1.0)
     with pytest.raises(ModelError, match="bounds must satisfy lo < hi"):
-        ident.linear_space(dummy_mass=DUMMY, freq_range_hz=(10.0, 5.0))
+        lin_space(freq_range_hz=(10.0, 5.0))
 
 
 def test_grid_axis_counts_match_the_paper_grid():
@@ -80,7 +70,7 @@ def test_grid_axis_counts_match_the_paper_grid():
 
 
 def test_grid_search_finds_grid_node_and_is_chunk_independent():
-    sp = ident.linear_space(dummy_mass=DUMMY)
+    sp = lin_space()
     axes = (ident.grid_axis(0.25, 1.0, 0.05), ident.grid_axis(5, 200, 5.0),
             ident.grid_axis(0.01, 0.70, 0.03))
     target = sp.to_kernel(np.array([[axes[0][7], axes[1][13], axes[2][5]]]))
@@ -96,14 +86,14 @@ def test_grid_search_finds_grid_node_and_is_chunk_independent():
 
 
 def test_grid_search_rejects_wrong_length():
-    sp = ident.linear_space(dummy_mass=DUMMY)
+    sp = lin_space()
     axes = (np.array([0.5]), np.array([50.0, 60.0]), np.array([0.1]))
     with pytest.raises(ModelError, match="evaluator returned 1 costs for 2 sets"):
-        ident.grid_search(sp, axes, lambda p: np.zeros(1))
+        ident.grid_search(sp, axes, lambda p: np.zeros(1), chunk=100)
 
 
 def test_refine_reaches_off_grid_minimum_within_bounds():
-    sp = ident.linear_space(dummy_mass=DUMMY)
+    sp = lin_space()
     truth = np.array([0.613, 71.37, 0.2437])
     tsi = {k: float(v[0]) for k, v in sp.to_kernel(truth[None, :]).items()}
     ev = quad_eval(tsi)
@@ -116,12 +106,12 @@ def test_refine_reaches_off_grid_minimum_within_bounds():
 
 
 def test_population_search_is_deterministic_and_global():
-    sp = ident.bilinear_space(dummy_mass=DUMMY, x_max=2e-3, v_max=3.0)
+    sp = bil_space(x_max=2e-3, v_max=3.0)
     truth = np.array([0.55, 90.0, 0.3, 0.4, 0.6, 2.0, 0.7])
     tsi = {k: float(v[0]) for k, v in sp.to_kernel(truth[None, :]).items()}
     ev = quad_eval(tsi)
-    runs = ident.population_search(sp, ev, seeds=[1, 2], popsize=10, maxiter=300)
-    again = ident.population_search(sp, ev, seeds=[1, 2], popsize=10, maxiter=300)
+    runs = ident.population_search(sp, ev, seeds=[1, 2], popsize=10, maxiter=300, tol=1e-8)
+    again = ident.population_search(sp, ev, seeds=[1, 2], popsize=10, maxiter=300, tol=1e-8)
     for r, s in zip(runs, again):
         np.testing.assert_array_equal(r["x"], s["x"])
     for r in runs:
@@ -131,7 +121,7 @@ def test_population_search_is_deterministic_and_global():
         res = [fn(i) for i in reversed(items)]
         return list(reversed(res))
     other = ident.population_search(sp, ev, seeds=[1, 2], popsize=10, maxiter=300,
-                                    mapper=odd_map)
+                                    tol=1e-8, mapper=odd_map)
     np.testing.assert_array_equal(other[0]["x"], runs[0]["x"])
 
 
@@ -154,3 +144,34 @@ def test_local_curvature_recovers_quadratic_covariance():
                                 n_samples=10)
     s2 = 8.0 / 8
     assert_allclose(out["std"], np.sqrt(s2) * sd, rtol=1e-4)
+
+
+def test_space_of_takes_the_config_ranges_and_rejects_unknown_models():
+    cfg = dataclasses.replace(PAPER_RANGES, freq_range_hz=(60.0, 90.0))
+    sp = ident.space_of(cfg, "linear", dummy_mass=DUMMY)
+    assert sp.bounds[1] == (60.0, 90.0) and sp.names == ident.LINEAR_NAMES
+    b = ident.space_of(cfg, "bilinear", dummy_mass=DUMMY, x_max=1e-3, v_max=2.0)
+    assert b.bounds[5] == PAPER_RANGES.alpha_k_range and b.bilinear
+    with pytest.raises(ModelError, match="unknown model 'cubic'"):
+        ident.space_of(cfg, "cubic", dummy_mass=DUMMY)
+    # no defaults of their own: the ranges must be given (from the config)
+    with pytest.raises(TypeError, match="mass_range_frac"):
+        ident.linear_space(dummy_mass=DUMMY)
+
+
+def test_validation_ratios_name_their_reference():
+    meas = np.array([0.0, 10.0, 5.0])
+    assert_allclose(ident.nrmse(meas, meas + 1.0), 0.1, rtol=1e-12)
+    assert np.isnan(ident.nrmse(np.ones(3), np.zeros(3)))
+    assert_allclose(ident.pct(110.0, 100.0), 10.0, rtol=1e-12)
+    assert np.isnan(ident.pct(1.0, 0.0)) and np.isnan(ident.pct(1.0, float("nan")))
+
+
+def test_identify_problem_rejects_unknown_model_and_missing_linear():
+    trial = ident.MeasuredTrial("t", 0.2, 0.5, np.array([1e-3]), np.array([1.0]), 0.0, 0.1)
+    surf = {"surface_mass": 15.0, "surface_stiffness": 8.1e7, "surface_damping": 697.0}
+    prob = ident.Problem("T02", trial, (), DUMMY, surf, None)
+    with pytest.raises(ModelError, match="unknown model 'cubic'"):
+        ident.identify_problem(prob, config=PAPER_RANGES, model="cubic")
+    with pytest.raises(ModelError, match="bilinear identification needs the linear result"):
+        ident.identify_problem(prob, config=PAPER_RANGES, model="bilinear")

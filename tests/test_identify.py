@@ -30,6 +30,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 from pipeline.config import IdentifyConfig
 from pipeline.errors import ArchiveError, ConfigError
 from pipeline.io import archive as arc
+from pipeline.model import identification as ident
 from pipeline.stages import identify as idm
 
 import _identify_data as data
@@ -58,6 +59,7 @@ def test_linear_recovers_known_truth(linear_archive):
     assert_allclose(p["freq_hz"], LIN_TRUTH["freq_hz"], rtol=0.005)
     assert_allclose(p["zeta"], LIN_TRUTH["zeta"], rtol=0.02)
     assert s["n_samples"] == 10
+    assert s["scheduler"] == "inprocess"  # pipeline.parallel's name of "this process"
     assert s["grid"]["n_evaluations"] == 21 * 31 * 21
     # Refinement never worsens the grid optimum.
     assert s["cost_n2"] <= s["grid"]["best_cost_n2"]
@@ -70,6 +72,24 @@ def test_linear_recovers_known_truth(linear_archive):
     # first contact for a plate at rest).
     assert 1e-3 < s["x_max_m"] < 2e-2
     assert_allclose(s["v_max_m_s"], np.sqrt(2 * 9.81 * 0.5), rtol=0.02)
+
+
+def test_cost_samples_are_the_archive_views_tared_window(linear_archive):
+    from pipeline.stages._common import ArchiveView
+
+    path, truth, _ = linear_archive
+    r = idm.load_result(path, model="linear")
+    with arc.open_read(path) as f:
+        view = ArchiveView(f)
+        w = view.window(r["trial"], start_s=0.0, stop_s=IdentifyConfig().window_s,
+                        open_start=True)
+        tare = view.tare(r["trial"])
+    assert_array_equal(r["fit"]["sample_times"], w.t)
+    assert_array_equal(r["fit"]["measured"], w.force)
+    assert r["tare_n"] == tare.level and r["noise_sd_n"] == tare.noise_sd
+    # the generator's tare offset (2.5 N) is what the tare removes
+    assert_allclose(tare.level, 2.5, atol=0.1)
+    assert np.all(w.t > 0) and w.t[-1] <= 0.010
 
 
 def test_linear_repetitions_give_spread_and_correlations(linear_archive):
@@ -134,8 +154,8 @@ def test_bilinear_recovers_known_truth(tmp_path):
     # fit beats the true parameters pushed through the model, and stays in the noise.
     with arc.open_read(path) as f:
         prob = idm.load_problem(f, config=cfg, model="bilinear")
-    cost = idm._cost_for(prob.representative, body="bilinear", surface=prob.surface,
-                         config=cfg)
+    cost = ident.cost_for(prob.representative, body="bilinear", surface=prob.surface,
+                          config=cfg)
     m = BIL_TRUTH["mass_frac"] * data.DUMMY
     w = 2 * np.pi * BIL_TRUTH["freq_hz"]
     at_truth = cost({"mass": np.array([m]), "stiffness": np.array([m * w * w]),
@@ -181,9 +201,9 @@ def test_errors_name_what_is_missing(tmp_path, linear_archive):
         idm.run(path, config=IdentifyConfig(**SMALL), model="bilinear")
     with pytest.raises(ConfigError, match="unknown model 'cubic'"):
         idm.run(path, model="cubic")
-    with pytest.raises(ConfigError, match="unknown scheduler 'udp://x'"):
+    with pytest.raises(ConfigError, match="unknown scheduler 'cluster'"):
         idm.run(path, config=IdentifyConfig(**SMALL, repetitions=False), model="linear",
-                scheduler="udp://x")
+                scheduler="cluster")
     with pytest.raises(ArchiveError, match=r"no /tests/T04/represent \(run `pipeline "
                                            r"represent` first\)"):
         idm.run(path, config=IdentifyConfig(identification_test="T04"), model="linear")

@@ -222,3 +222,20 @@ def test_fast_path_refuses_effects():
     p = dict(_reference_batch(n=3), hc_delta_ref=0.003)
     with pytest.raises(ModelError, match="the fast path has no Hunt-Crossley"):
         kernel.simulate_batch(p, contact="hunt_crossley", fast=True)
+
+
+def test_llvm_options_are_set_at_first_compile_not_at_import():
+    """Importing the kernel leaves the process's LLVM options alone; the first batch sets
+    them (once, under the kernel's own lock)."""
+    import subprocess
+    import sys
+
+    code = ("from pipeline.model import kernel as k\n"
+            "assert not k._COMPILE_OPTIONS_SET\n"
+            "assert not k._LOCK.locked()\n"
+            "p = dict(mass=0.2, stiffness=4e4, damping=20.0, impact_velocity=3.0)\n"
+            "k.simulate_batch(p, surface='rigid', duration=0.005)\n"
+            "assert k._COMPILE_OPTIONS_SET and not k._LOCK.locked()\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr

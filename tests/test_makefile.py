@@ -44,12 +44,6 @@ def proj(tmp_path):
     shutil.copytree(ROOT / "pipeline", p / "pipeline",
                     ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     shutil.copytree(ROOT / "schemas", p / "schemas")
-    # the stage modules that may not exist yet in the real tree: the Makefile depends on
-    # them through $(wildcard), so give every one a file here
-    for st in ALL:
-        f = p / "pipeline" / "stages" / f"{st}.py"
-        if not f.exists():
-            f.write_text("# placeholder for the test\n")
     (p / "pipeline" / "model").mkdir(exist_ok=True)
     (p / "pipeline" / "model" / "kernel_placeholder.py").write_text("# model source\n")
     s = p / "session"
@@ -136,7 +130,11 @@ def test_nothing_changed_means_make_does_nothing(proj):
     ("pipeline/model/kernel_placeholder.py", ["identify", "validate", "diagnose", "floors",
                                               "export", "report"]),
     ("pipeline/io/mcaplog.py", ["export"]),
-    ("pipeline/stages/report.py", ["report"]),
+    ("pipeline/reporting/html.py", ["report"]),
+    ("pipeline/reporting/floors.py", ["floors", "report"]),
+    ("pipeline/dsp/noise.py", ["screen", "peaks", "represent", "identify", "validate",
+                               "diagnose", "export", "report"]),
+    ("pipeline/workflows/run.py", ALL),
     ("pipeline/config.py", ALL),
 ])
 def test_touching_one_input_reruns_only_its_dependents(proj, touched, expected):

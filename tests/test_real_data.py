@@ -44,13 +44,130 @@ SHA = {
 }
 
 
+#: Files added for issue 12 ("Real lab files from any vendor at any rate"). Each has its
+#: own test below, written to what SOURCES.md expects, and marked as an expected failure
+#: that names the issue until the readers handle it (strict: a fix makes it fail loudly
+#: so the mark is removed and the file joins SHA above).
+PENDING_SHA = {
+    "c3dorg_sample15_FP1_Kistler_type3_600Hz.c3d":
+        "5603cc5d22269654c90b9486f8bd7ceff2c860eb3bf54c333b42ff84ab5ef0a4",
+    "btkdata_ADemo1_Kistler_type3_400Hz.c3d":
+        "7dc6e2836cf3d7f1590ff1313b6cb372b94971b5dcf5339f3fb646ceed054e0e",
+    "c3dorg_sample24_MotionMonitor_Yup_type4_980Hz.c3d":
+        "73062d940b49ac0f03ebf5e52e76a0ab7bc33711f0d0d16782bda8ddf42bc064",
+    "c3dorg_sample28_type1_no_analog.c3d":
+        "1bfe134b03c83ab43b6975bc0a082fbc95f59e496f39219b0bbde9dc2393c01d",
+    "c3dorg_sample02_DEC_int.c3d":
+        "941056d01195c0dc246475422cb338cbea0b4a55f0b7243ae71d8c50c9f6f787",
+    "c3dorg_sample01_Eb015si_SGI_MIPS.c3d":
+        "71f865213951e8b327f823bcfa08bc1cd18cfbadd64294a01994a68c5eaeb0ff",
+    "c3dorg_sample18_bad_parameter_section.c3d":
+        "427f3d0fb123923acdca8614a9b9480def733cd61b87eff30f0eca67d6e8a1e5",
+}
+
+
+def issue12(what: str):
+    """Expected failure until issue 12 lands (strict: an unexpected pass fails)."""
+    return pytest.mark.xfail(strict=True, reason=f"issue 12 (real lab files): {what}")
+
+
 def _read(name):
     return read_recording(REAL / name)
 
 
 def test_every_real_file_has_a_test():
     files = {p.name for p in REAL.iterdir() if p.name != "SOURCES.md"}
-    assert files == set(SHA), "a new file in real_data needs its own test here"
+    assert files == set(SHA) | set(PENDING_SHA), \
+        "a new file in real_data needs its own test here"
+    assert not set(SHA) & set(PENDING_SHA)
+
+
+@pytest.mark.parametrize("name", sorted(PENDING_SHA))
+def test_pending_real_file_is_left_unchanged(name):
+    """Reading (or refusing) a pending file never modifies it."""
+    try:
+        _read(name)
+    except InputError:
+        pass
+    assert hashlib.sha256((REAL / name).read_bytes()).hexdigest() == PENDING_SHA[name]
+
+
+def _peak(ts, expected_n, *, rel=0.01):
+    fz = np.asarray(ts["Fz"], float)
+    i = int(np.nanargmax(fz))
+    assert_allclose(fz[i], expected_n, rtol=rel)
+    return i
+
+
+@issue12("FORCE_PLATFORM TYPE 3 (Kistler) and the POINT:UNITS spelling 'mete'")
+def test_kistler_type3_600hz():
+    rec = _read("c3dorg_sample15_FP1_Kistler_type3_600Hz.c3d")
+    assert rec.n_plates == 1 and not rec.plate_errors
+    ts = rec.plate(0)
+    assert ts.rate == 600.0
+    i = _peak(ts, 284.5)
+    assert i == 860
+    assert_allclose([ts["COPx"][i], ts["COPy"][i]], [0.4, 0.3], atol=0.05)
+    _check_against_ezc3d("c3dorg_sample15_FP1_Kistler_type3_600Hz.c3d", rec)
+
+
+@issue12("FORCE_PLATFORM TYPE 3 (Kistler) with ORIGIN giving a, b, az0")
+def test_kistler_type3_400hz():
+    rec = _read("btkdata_ADemo1_Kistler_type3_400Hz.c3d")
+    assert rec.n_plates == 1 and not rec.plate_errors
+    ts = rec.plate(0)
+    assert ts.rate == 400.0
+    i = _peak(ts, 656.5)
+    assert i == 564
+    assert_allclose([ts["COPx"][i] * 1e3, ts["COPy"][i] * 1e3], [-149.7, 65.0], atol=1.0)
+    _check_against_ezc3d("btkdata_ADemo1_Kistler_type3_400Hz.c3d", rec)
+
+
+@issue12("a Y-up lab: the vertical must come from the plate geometry, not be taken as z")
+def test_motionmonitor_y_up_type4_980hz():
+    rec = _read("c3dorg_sample24_MotionMonitor_Yup_type4_980Hz.c3d")
+    assert rec.n_plates == 1 and not rec.plate_errors
+    ts = rec.plate(0)
+    assert ts.rate == 980.0
+    # the vertical (lab Y) force, not the ~720 N horizontal component called 'Fz' in Z-up
+    i = _peak(ts, 1874.7)
+    assert i == 2945
+
+
+@issue12("TYPE 1 plate without analog data: a clear error naming the plate and the "
+         "missing analog samples; markers still read")
+def test_type1_without_analog_data():
+    rec = _read("c3dorg_sample28_type1_no_analog.c3d")
+    assert rec.markers is not None and rec.markers.rate == 100.0
+    assert len(rec.markers.data) == 28
+    assert rec.n_plates == 1 and 0 in rec.plate_errors
+    assert "analog" in str(rec.plate_errors[0]).lower()
+    assert "TYPE 1 is not supported" not in str(rec.plate_errors[0])
+
+
+@issue12("DEC processor format with ANALOG:UNITS 'nt' and 'ntmm'")
+def test_dec_format_old_unit_spellings():
+    rec = _read("c3dorg_sample02_DEC_int.c3d")
+    assert rec.n_plates == 2 and not rec.plate_errors
+    for k, peak in enumerate((815.5, 829.8)):
+        ts = rec.plate(k)
+        assert ts.rate == 200.0
+        _peak(ts, peak)
+    _check_against_ezc3d("c3dorg_sample02_DEC_int.c3d", rec)
+
+
+@issue12("SGI/MIPS refused with the processor type named, not as 'truncated or corrupt'")
+def test_sgi_mips_is_refused_naming_the_processor():
+    with pytest.raises(InputError, match=r"(?i)SGI.*MIPS|MIPS.*processor") as err:
+        _read("c3dorg_sample01_Eb015si_SGI_MIPS.c3d")
+    assert "truncated or corrupt" not in str(err.value)
+
+
+@issue12("a malformed parameter section refused clearly (naming the parameter section)")
+def test_bad_parameter_section_is_refused_clearly():
+    with pytest.raises(InputError, match=r"(?i)parameter section") as err:
+        _read("c3dorg_sample18_bad_parameter_section.c3d")
+    assert "truncated or corrupt" not in str(err.value)
 
 
 @pytest.mark.parametrize("name", sorted(SHA))

@@ -1,4 +1,4 @@
-"""Report stage (pipeline.stages.report): renders what the archive holds, says what is not run."""
+"""The HTML report (pipeline.reporting.html): renders what the archive holds, says what is not run."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from numpy.testing import assert_allclose
 
 from pipeline.errors import ArchiveError
 from pipeline.io import archive as arc
-from pipeline.stages import report
+from pipeline.reporting import html as report
 
 from _tiny_archive import make_archive
 
@@ -49,7 +49,9 @@ def test_ingest_and_screen_only_renders_and_lists_missing_sections(tmp_path):
 def test_figures_are_embedded_pngs_and_written_beside_the_page(tmp_path):
     p = make_archive(tmp_path / "a.h5")
     res = report.run(p, out=tmp_path / "rep")
-    assert {"fig1.png", "fig2.png", "fig5.png", "fig6.png"} <= set(res["figures"])
+    assert {"fig1_impact_phases.png", "fig2_envelopes.png", "fig5.png", "fig6.png",
+            "diagnose_linear_curves.png", "diagnose_linear_residual_map.png",
+            "diagnose_linear_ranking.png"} <= set(res["figures"])
     page = (tmp_path / "rep" / "index.html").read_text()
     embedded = re.findall(r'src="data:image/png;base64,([^"]+)"', page)
     assert len(embedded) == len(res["figures"])
@@ -59,6 +61,38 @@ def test_figures_are_embedded_pngs_and_written_beside_the_page(tmp_path):
         assert (tmp_path / "rep" / name).read_bytes() == data
     assert "no named effect" not in page and "plate_parameters" in page  # diagnosis verdict
     assert set(res["not_run"]) == {"validate", "floors"}
+    assert "diagnosis against the linear baseline" in page  # the verdict table
+
+
+def test_a_stage_that_ran_but_left_unreadable_results_raises_not_hidden(tmp_path):
+    p = make_archive(tmp_path / "a.h5")
+    with arc.update(p) as f:
+        del f["tests"]["T01"]["represent"]["traces"]
+    with pytest.raises(KeyError, match="traces"):
+        report.run(p, out=tmp_path / "rep")
+    with arc.update(p) as f:  # a stage that has no record is "not run", not an error
+        del f["stages"]["represent"]
+    res = report.run(p, out=tmp_path / "rep")
+    assert "represent" in res["not_run"]
+
+
+def test_the_preview_plots_the_tare_every_consumer_uses(tmp_path, monkeypatch):
+    from pipeline.stages._common import ArchiveView
+
+    p = make_archive(tmp_path / "a.h5")
+    seen = []
+    window = ArchiveView.window
+
+    def spy(self, tid, **kw):
+        w = window(self, tid, **kw)
+        seen.append((tid, w.tare.level))
+        return w
+
+    monkeypatch.setattr(ArchiveView, "window", spy)
+    report.run(p, out=tmp_path / "rep")
+    with arc.open_read(p) as f:
+        view = ArchiveView(f)
+        assert seen and all(level == view.tare(tid).level for tid, level in seen)
 
 
 def test_table1_matches_the_stored_peaks(tmp_path):

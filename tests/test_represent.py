@@ -18,8 +18,9 @@ from pipeline.config import PeaksConfig, RepresentConfig, ScreenConfig
 from pipeline.errors import ArchiveError, ConfigError
 from pipeline.io import archive as arc
 from pipeline.io.layout import describe
-from pipeline.stages import _signal as S
-from pipeline.stages import figures, peaks, represent, screen
+from pipeline import dsp as S
+from pipeline.reporting import figures
+from pipeline.stages import peaks, represent, screen
 
 from trial_factory import make_trial, write_archive
 
@@ -87,10 +88,16 @@ def test_envelope_mean_representative_distances(fresh):
             rep = g.attrs["representative"]
             assert d[rep] == min(d.values())
             assert g.attrs["impact_time_s"] == f["trials"][rep]["screen"].attrs["impact_time_s"]
-            # the trace is the trial's force minus baseline at impact + t (sinc interpolation)
+            # the trace is the trial's force minus its tare (mean over the 100 ms ending 2 ms
+            # before the impact) at impact + t (sinc interpolation)
             tr = arc.read_trial(f, ids[0])
             scr = f["trials"][ids[0]]["screen"].attrs
-            y = S.resample_at(tr.plate.time, tr.plate["Fz"] - scr["baseline_level_N"],
+            ti = scr["impact_time_s"]
+            stretch = (tr.plate.time >= ti - 0.102) & (tr.plate.time <= ti - 0.002)
+            assert stretch.sum() in (100, 101)
+            tare = tr.plate["Fz"][stretch].mean()
+            assert_allclose(scr["tare_level_N"], tare, rtol=1e-12)
+            y = S.resample_at(tr.plate.time, tr.plate["Fz"] - tare,
                               at=scr["impact_time_s"] + t, method="sinc")
             assert_allclose(X[0], y, rtol=1e-12)
         jsonschema.validate(describe(f), SCHEMA)

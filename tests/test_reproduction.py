@@ -1,4 +1,4 @@
-"""Tests of pipeline.stages.reproduction: the report is assembled from the archives only."""
+"""Tests of pipeline.reporting.markdown (the reproduction report): the report is assembled from the archives only."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ import pytest
 
 from pipeline.config import IdentifyConfig, ValidateConfig
 from pipeline.errors import ArchiveError
-from pipeline.stages import floors, identify, reproduction, validate
+from pipeline.reporting import markdown as reproduction
+from pipeline.stages import floors, identify, validate
 
 import _identify_data as data
 from test_floors import small_config

@@ -1,4 +1,4 @@
-"""`pipeline run` (pipeline.stages.run): stage order, skipping, stamps, honest statuses."""
+"""`pipeline run` (pipeline.workflows.run): stage order, skipping, stamps, honest statuses."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import h5py
 import pytest
 
 from pipeline.errors import ConfigError
-from pipeline.stages import run as runmod
+from pipeline.workflows import run as runmod
 
 from _small_session import make_small_session
 
@@ -65,37 +65,50 @@ def test_runs_then_skips_and_writes_stamps(small, tmp_path):
     assert "screen     ran" in text and "BAD_01" in text
 
 
-def test_missing_modules_are_reported_not_claimed_done(small, tmp_path, monkeypatch):
-    fake = runmod.StageSpec("ghost", "pipeline.stages.no_such_stage", ("ingest",),
-                            (("ghost", lambda ctx: (ctx.archive, {})),))
-    after = runmod.StageSpec("after_ghost", "pipeline.stages.report", ("ghost",),
-                             (("after", lambda ctx: (ctx.archive, {})),))
-    monkeypatch.setattr(runmod, "STAGES", (runmod.spec("ingest"), fake, after))
-    monkeypatch.setattr(runmod, "STAGE_NAMES", ("ingest", "ghost", "after_ghost"))
-    res = runmod.run(small, out=tmp_path / "o")
-    st = {e["stage"]: e for e in res["stages"]}
-    assert st["ingest"]["status"] == "ran"
-    assert st["ghost"]["status"] == "not available"
-    assert "pipeline.stages.no_such_stage does not exist" in st["ghost"]["reason"]
-    assert st["after_ghost"]["status"] == "blocked" and "ghost" in st["after_ghost"]["reason"]
-    assert res["ok"] and not res["complete"]
-    assert "incomplete: ghost, after_ghost" in runmod.text(res)
+def test_steps_are_static_calls_of_the_stage_and_reporting_functions():
+    from pipeline.reporting import html
+    from pipeline.stages import ingest, screen
+
+    st = {s.name: s for s in runmod.STAGES}
+    assert st["ingest"].run is ingest.run and st["screen"].run is screen.run
+    assert st["report"].run is html.run and st["floors"].run is runmod.run_floors
+    for mod in ("run", "verify"):
+        src = (ROOT / "pipeline" / "workflows" / f"{mod}.py").read_text()
+        assert "importlib" not in src and "find_spec" not in src, mod
+    assert "not available" not in runmod.STATUSES
 
 
 def test_a_failing_stage_is_named_and_later_stages_are_not_run(small, tmp_path, monkeypatch):
-    def broken(ctx):
-        return ctx.archive, {"config": None, "no_such_argument": 1}
+    from pipeline.config import ScreenConfig
+    from pipeline.stages import screen
 
-    bad = runmod.StageSpec("screen", "pipeline.stages.screen", ("ingest",),
-                           (("screen", broken),))
+    def refused(ctx):  # the stage refuses its config: a ConfigError
+        return ctx.archive, {"config": ScreenConfig(tare_guard_s=-1.0), "force": False}
+
+    bad = runmod.StageSpec("screen", screen.run, ("ingest",), (("screen", refused),))
     monkeypatch.setattr(runmod, "STAGES", (runmod.spec("ingest"), bad,
                                            runmod.spec("peaks")))
     res = runmod.run(small, out=tmp_path / "o")
     st = {e["stage"]: e for e in res["stages"]}
-    assert st["screen"]["status"] == "failed" and "TypeError" in st["screen"]["reason"]
+    assert st["screen"]["status"] == "failed" and "ConfigError" in st["screen"]["reason"]
+    assert "tare_guard_s must be >= 0" in st["screen"]["reason"]
     assert st["peaks"]["status"] == "not run" and "screen" in st["peaks"]["reason"]
     assert not res["ok"]
     assert not (tmp_path / "o" / ".stamps" / "screen").exists()  # make will retry it
+
+
+def test_a_bug_in_a_stage_is_raised_not_recorded(small, tmp_path, monkeypatch):
+    from pipeline.stages import screen
+
+    def broken(ctx):  # a call the stage's run() does not accept: a bug, not a refusal
+        return ctx.archive, {"config": None, "no_such_argument": 1}
+
+    bad = runmod.StageSpec("screen", screen.run, ("ingest",), (("screen", broken),))
+    monkeypatch.setattr(runmod, "STAGES", (runmod.spec("ingest"), bad))
+    with pytest.raises(TypeError, match="no_such_argument"):
+        runmod.run(small, out=tmp_path / "o")
+    assert (tmp_path / "o" / ".stamps" / "ingest").exists()
+    assert not (tmp_path / "o" / ".stamps" / "screen").exists()
 
 
 def test_cli_json_is_one_document_and_exit_codes(small, tmp_path):

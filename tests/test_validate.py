@@ -19,8 +19,11 @@ from numpy.testing import assert_allclose
 
 from pipeline.config import IdentifyConfig, ValidateConfig
 from pipeline.errors import ArchiveError
+from pipeline.io import archive as arc
+from pipeline.reporting import validate as rv
 from pipeline.stages import identify as idm
 from pipeline.stages import validate as vm
+from pipeline.stages._common import ArchiveView
 
 import _identify_data as data
 
@@ -98,7 +101,7 @@ def test_interaction_and_coupling_numbers_are_consistent(validated):
 
 def test_figures_are_png(validated, tmp_path):
     path, _ = validated
-    files = vm.figures(path, out_dir=tmp_path / "figs")
+    files = rv.figures(path, out_dir=tmp_path / "figs")
     assert [p.name for p in files] == ["fig5_time_histories.png", "fig6_peaks.png",
                                        "fig7_interaction.png", "fig8_displacements.png"]
     for p in files:
@@ -107,7 +110,7 @@ def test_figures_are_png(validated, tmp_path):
 
 def test_reproduction_report_is_generated_from_the_archive(validated):
     path, s = validated
-    md = vm.reproduction(path)
+    md = rv.reproduction(path)
     peak = s["per_test"]["T03"]["models"]["linear"]["peak_plate_n"]
     assert f"{peak:.1f}" in md
     for t in s["tests"]:
@@ -161,3 +164,37 @@ def test_archive_group_matches_schema(validated):
     del doc["members"]["validate"]["members"]["per_test"]
     with pytest.raises(jsonschema.ValidationError, match="'per_test' is a required property"):
         jsonschema.validate(doc, schema)
+
+
+def test_validate_uses_the_config_identify_recorded(tmp_path):
+    # identify with a non-default g: validate's impact velocities and simulations follow it
+    path = tmp_path / "g.h5"
+    data.make_archive(path, body=TRUTH, reps=1, tests=("T01", "T02"), seed=6)
+    cfg = IdentifyConfig(**{**{f: getattr(CFG, f) for f in ("mass_range_frac",
+                                                           "freq_range_hz", "zeta_range")},
+                            "g": 9.80, "repetitions": False})
+    idm.run(path, config=cfg, model="linear")
+    vm.run(path)
+    v = vm.load(path)
+    assert v["g"] == 9.80 and v["identification_test"] == "T02"
+    for t in ("T01", "T02"):
+        assert_allclose(v["per_test"][t]["impact_velocity"],
+                        math.sqrt(2 * 9.80 * data.HEIGHTS[t]), rtol=1e-15)
+    with arc.open_read(path) as f:
+        assert ArchiveView(f).identify_config("linear") == cfg
+
+
+def test_models_identified_with_different_settings_are_refused(validated, tmp_path):
+    import shutil
+
+    path, _ = validated
+    copy = tmp_path / "mixed.h5"
+    shutil.copyfile(path, copy)
+    with arc.update(copy) as f:
+        g = f["stages/identify_bilinear"]
+        rec = json.loads(g.attrs["config"])
+        g.attrs["config"] = json.dumps({**rec, "g": 9.7})
+    with arc.open_read(copy) as f, pytest.raises(
+            ArchiveError, match=r"identify linear and bilinear were run with different g "
+                                r"\(9.81 vs 9.7\)"):
+        vm.validate_archive(f, config=ValidateConfig())

@@ -1,4 +1,4 @@
-"""`pipeline verify` (pipeline.stages.verify): re-derivation matches, differences are named."""
+"""`pipeline verify` (pipeline.workflows.verify): re-derivation matches, differences are named."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ import pytest
 
 from pipeline.errors import ArchiveError
 from pipeline.io import archive as arc
-from pipeline.stages import run as runmod
-from pipeline.stages import verify
+from pipeline.workflows import run as runmod
+from pipeline.workflows import verify
 
 from _small_session import make_small_session
 

@@ -3,7 +3,7 @@
 The plate force comes from the **exact** solution of a coupled 2-DOF system (child
 mass-spring-damper on the SDOF top plate, with gravity, tensionless contact), obtained with
 matrix exponentials and a root-found separation instant: a different and more detailed
-model than the pulse fit in ``pipeline.stages._signal`` (which neglects the plate's motion
+model than the pulse fit in ``pipeline.dsp.pulse`` (which neglects the plate's motion
 under the child and gravity). It is then sampled at 1 kHz at an impact instant falling at
 a random point between samples, with Gaussian noise, an offset and 16-bit-like
 quantisation. Markers are 100 Hz with noise.

@@ -18,9 +18,13 @@ import contextlib
 import json
 import math
 import os
+import struct
+import zlib
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
+import zstandard
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
@@ -185,11 +189,15 @@ def read(path: str | os.PathLike, /, *, topics: list[str] | None = None
                     (message.log_time, json.loads(message.data)))
     except FileNotFoundError:
         raise InputError("MCAP file not found", file=str(path)) from None
-    except Exception as exc:  # noqa: BLE001 - the mcap library raises many kinds
-        if isinstance(exc, InputError):
-            raise
-        raise InputError(f"not a readable MCAP file: {exc}", file=str(path)) from None
+    except _BROKEN as exc:
+        raise InputError(f"not a readable MCAP file: {type(exc).__name__}: {exc}",
+                         file=str(path)) from None
     return out
+
+
+#: What the mcap reader raises on a damaged or foreign file (besides OSError).
+_BROKEN = (McapError, EOFError, struct.error, ValueError, KeyError, UnicodeDecodeError,
+           zlib.error, zstandard.ZstdError)
 
 
 def read_metadata(path: str | os.PathLike, /) -> dict[str, dict[str, str]]:
@@ -197,7 +205,7 @@ def read_metadata(path: str | os.PathLike, /) -> dict[str, dict[str, str]]:
     try:
         with open(path, "rb") as fh:
             return {m.name: dict(m.metadata) for m in make_reader(fh).iter_metadata()}
-    except Exception:  # noqa: BLE001 - a missing or broken file simply has no metadata
+    except (OSError, *_BROKEN):  # a missing or broken file has no metadata (rewritten)
         return {}
 
 

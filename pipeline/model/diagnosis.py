@@ -5,6 +5,12 @@ to each trial's sub-sample impact instant, with the A/B/D instants of the peaks 
 :class:`~pipeline.model.effects.ModelContext`; the stage ``pipeline.stages.diagnose`` builds
 them from the archive. Everything here is SI (N, s, m, kg).
 
+Settings come from the config only: :func:`settings` maps ``[diagnose]``
+(``DiagnoseConfig``), ``[identify]`` (``g``) and the plate's sample rate to
+:class:`Settings`, which has no defaults of its own; the ``[identify]`` search ranges reach
+the models through :attr:`pipeline.model.effects.ModelContext.search`. Candidate fits run
+on :func:`pipeline.parallel.mapper` (``jobs`` spawned processes).
+
 Procedure (see also the README section "diagnose")
 ----------------------------------------------------
 1. **Fit** a model (:class:`~pipeline.model.effects.ModelSpec`) on the identification data
@@ -37,6 +43,8 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from .. import parallel
+from ..config import DiagnoseConfig, IdentifyConfig
 from ..errors import ModelError
 from . import effects as fx
 from . import identification as ident
@@ -87,35 +95,100 @@ class TrialData:
 
 @dataclass(frozen=True)
 class Settings:
-    """Numerical settings of the diagnosis (the stage fills them from DiagnoseConfig)."""
+    """Numerical settings of the diagnosis, built by :func:`settings` from the config.
 
-    fit_window: float = 0.020
-    eval_window: float = 0.025
-    pre: float = 0.003
-    dt: float = 1e-5
-    coupling: str = "monolithic"
-    z: float = 3.0
-    min_shrink_pct: float = 5.0
-    popsize: int = 20
-    maxiter: int = 120
-    refine_maxiter: int = 400
-    seed: int = 7
-    max_effects: int = 3
-    g: float = 9.81
-    rate: float = 1000.0
-    max_shift: float = 0.001
-    shift_step: float = 5e-6
-    candidates: tuple[str, ...] = ()
-    """Effects tried (empty: every registered one)."""
-    max_population: int = 160
-    de_tol: float = 1e-3
-    jobs: int = 1
-    """Worker processes fitting the candidates of a round in parallel."""
-    effect_modules: tuple[str, ...] = ()
-    """User effect modules the worker processes import (they register themselves)."""
-    mass_range_frac: tuple[float, float] = (0.25, 1.0)
-    freq_range_hz: tuple[float, float] = (5.0, 200.0)
-    zeta_range: tuple[float, float] = (0.01, 0.70)
+    No defaults of its own: every value comes from ``[diagnose]`` (``DiagnoseConfig``),
+    ``[identify]`` (``g``) or the recording (the plate's sample rate). Times in s.
+
+    Attributes
+    ----------
+    fit_window, eval_window, pre : float
+        ``fit_window_s``, ``eval_window_s``, ``pre_s`` (s).
+    dt : float
+        Kernel time step (s).
+    coupling : str
+    z, min_shrink_pct : float
+    popsize, maxiter, refine_maxiter, seed, max_effects, max_population : int
+    restarts : int
+        Independent differential-evolution runs per fit (seeds ``seed + i``).
+    de_tol : float
+    g : float
+        Gravitational acceleration (m/s^2), ``[identify] g``.
+    rate : float
+        The plate's sample rate (Hz): the Nyquist edge of the frequency bands and the
+        time step ``1 / rate`` of the ISO/TS 18571 scores.
+    max_shift : float
+        ``max_shift_s`` (s).
+    shift_step : float
+        Step of the alignment search (s), :data:`SHIFT_STEP_S`.
+    candidates : tuple of str
+        Effects tried (empty: every registered one).
+    jobs : int
+        Worker processes fitting the candidates of a round in parallel.
+    effect_modules : tuple of str
+        User effect modules the worker processes import (they register themselves).
+    """
+
+    fit_window: float
+    eval_window: float
+    pre: float
+    dt: float
+    coupling: str
+    z: float
+    min_shrink_pct: float
+    popsize: int
+    maxiter: int
+    refine_maxiter: int
+    seed: int
+    max_effects: int
+    g: float
+    rate: float
+    max_shift: float
+    shift_step: float
+    candidates: tuple[str, ...]
+    max_population: int
+    restarts: int
+    de_tol: float
+    jobs: int
+    effect_modules: tuple[str, ...]
+
+
+SHIFT_STEP_S = 5e-6
+"""Step of the search for the best alignment shift of a model curve, in s."""
+
+
+def settings(config: DiagnoseConfig, identify: IdentifyConfig, /, *,
+             rate_hz: float) -> Settings:
+    """The diagnosis' numerical settings: the one mapping from the config sections.
+
+    Parameters
+    ----------
+    config : DiagnoseConfig
+        The ``[diagnose]`` section.
+    identify : IdentifyConfig
+        The ``[identify]`` section (``g``; its search ranges reach the models through
+        :attr:`pipeline.model.effects.ModelContext.search`).
+    rate_hz : float, keyword-only
+        The plate's sample rate of the trials, Hz.
+
+    Raises
+    ------
+    ModelError
+        If ``rate_hz`` is not a positive finite number.
+    """
+    rate = float(rate_hz)
+    if not (math.isfinite(rate) and rate > 0):
+        raise ModelError(f"plate sample rate must be positive, got {rate_hz!r}",
+                         field="rate_hz")
+    return Settings(fit_window=config.fit_window_s, eval_window=config.eval_window_s,
+                    pre=config.pre_s, dt=config.dt, coupling=config.coupling, z=config.z,
+                    min_shrink_pct=config.min_shrink_pct, popsize=config.popsize,
+                    maxiter=config.maxiter, refine_maxiter=config.refine_maxiter,
+                    seed=config.seed, max_effects=config.max_effects, g=identify.g,
+                    rate=rate, max_shift=config.max_shift_s, shift_step=SHIFT_STEP_S,
+                    candidates=tuple(config.candidates),
+                    max_population=config.max_population, restarts=config.restarts,
+                    de_tol=config.de_tol, jobs=config.jobs, effect_modules=tuple(config.effect_modules))
 
 
 # --------------------------------------------------------------------------- simulation
@@ -386,24 +459,35 @@ def fit(spec: fx.ModelSpec, ident_trials: Sequence[TrialData], /, *,
     # population = popsize per coordinate, capped: the augmented models of later rounds
     # have up to ~15 coordinates and the cap keeps a round's cost bounded
     popsize = max(4, min(settings.popsize, settings.max_population // len(coords)))
-    runs = ident.population_search(space, evaluate, seeds=[settings.seed],
+    if settings.restarts < 1:
+        raise ModelError(f"restarts must be >= 1, got {settings.restarts}", field="restarts")
+    runs = ident.population_search(space, evaluate,
+                                   seeds=[settings.seed + i for i in range(settings.restarts)],
                                    popsize=popsize, maxiter=settings.maxiter,
                                    tol=settings.de_tol, init_points=init)
-    best = runs[0]
-    x_start, c_start = np.asarray(best["x"], float), float(best["cost"])
+    starts_cost = []
     for pt in init:  # the starts themselves (DE keeps them only as population members)
-        c = float(evaluate({"x": np.asarray(pt)[None, :]})[0])
-        if c < c_start:
-            x_start, c_start = np.asarray(pt, float), c
-    ref = ident.refine(space, x_start, lambda x: float(evaluate({"x": x[None, :]})[0]),
-                       maxiter=settings.refine_maxiter, xatol=1e-5)
-    x, cost = (ref.x, ref.cost) if ref.cost <= c_start else (x_start, c_start)
+        starts_cost.append((float(evaluate({"x": np.asarray(pt)[None, :]})[0]),
+                            np.asarray(pt, float)))
+    n_eval = sum(int(r["n_evaluations"]) for r in runs) + len(init)
+    x, cost = None, math.inf
+    for r in runs:  # every run refined: the best refined point, not the best raw run
+        x_start, c_start = np.asarray(r["x"], float), float(r["cost"])
+        for c, pt in starts_cost:
+            if c < c_start:
+                x_start, c_start = pt, c
+        ref = ident.refine(space, x_start, lambda x: float(evaluate({"x": x[None, :]})[0]),
+                           maxiter=settings.refine_maxiter, xatol=1e-5)
+        n_eval += ref.n_evaluations
+        xr, cr = (ref.x, ref.cost) if ref.cost <= c_start else (x_start, c_start)
+        if cr < cost:
+            x, cost = np.asarray(xr, float), float(cr)
     v = math.sqrt(2.0 * settings.g * ident_trials[0].height)
     si = {k: float(a[0]) for k, a in spec.kernel_params(np.asarray(x)[:nm], ctx=ctx,
                                                         impact_velocity=v).items()}
     return Fit(spec, names, np.asarray(x, float), float(cost), n,
                dict(zip(names, map(float, x))), si,
-               int(best["n_evaluations"]) + ref.n_evaluations + len(init),
+               n_eval,
                _time.perf_counter() - t0)
 
 
@@ -451,7 +535,12 @@ def gap_measures(trials: Sequence[TrialData], preds: Sequence[np.ndarray], /, *,
 def locate(trials: Sequence[TrialData], preds: Sequence[np.ndarray], /, *,
            settings: Settings, bands: Mapping[str, tuple],
            noise: res.NoiseFloor) -> dict[str, Any]:
-    """Where the gap lies (issue part 1): shares per phase, band, height; noise; scores."""
+    """Where the gap lies (issue part 1): shares per phase, band, height; noise; scores.
+
+    The bands are integrated up to the Nyquist frequency of ``settings.rate`` and the
+    ISO/TS 18571 scores use its sample step ``1 / settings.rate`` (both recorded as
+    ``rate_hz`` and ``sample_step_s``).
+    """
     g = gap_measures(trials, preds, settings=settings, bands=bands)
     masks = eval_masks(trials, settings)
     heights = sorted({tr.height for tr in trials})
@@ -495,6 +584,7 @@ def locate(trials: Sequence[TrialData], preds: Sequence[np.ndarray], /, *,
         "n_trials": len(trials), "n_samples": g["n"], "rms_N": g["rms_N"],
         "phase": res.shares(g["phase"]), "band": res.shares(g["band"]),
         "bands_hz": {k: [list(iv) for iv in v] for k, v in bands.items()},
+        "rate_hz": settings.rate, "sample_step_s": 1.0 / settings.rate,
         "height": per_height, "phase_by_height": phase_by_height,
         "height_trend": {**trend, "amplitude_dependent": bool(
             np.isfinite(trend["p_value"]) and trend["p_value"] < 0.01)},
@@ -508,7 +598,7 @@ def locate(trials: Sequence[TrialData], preds: Sequence[np.ndarray], /, *,
     }
 
 
-def kinematic_evidence(trials: Sequence[TrialData], /, *, g: float = 9.81, z: float = 3.0,
+def kinematic_evidence(trials: Sequence[TrialData], /, *, g: float, z: float,
                        min_deviation: float = 0.01) -> dict[str, Any]:
     """Measured pre-impact head speed against sqrt(2 g h) (direct evidence, no fit).
 
@@ -685,25 +775,10 @@ def _candidate_job(args: tuple) -> tuple[dict[str, Any], Fit, list]:
                                bands=bands)
 
 
-def executor(settings: Settings, /) -> Any:
-    """A process pool for the candidate fits (None for ``jobs <= 1``).
-
-    Spawned, not forked: numba's threading layer must not be forked once started.
-    """
-    if settings.jobs <= 1:
-        return None
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
-    return ProcessPoolExecutor(max_workers=settings.jobs, mp_context=mp.get_context("spawn"),
-                               initializer=_worker_init,
-                               initargs=(tuple(settings.effect_modules),))
-
-
 def rank(prob: Problem, current: Fit, cur_preds: list[np.ndarray], /, *,
          settings: Settings, names: Sequence[str] | None = None,
          progress: Callable[[str], None] | None = None,
-         pool: Any = None) -> tuple[list[dict], dict[str, Any]]:
+         mapper: parallel.Mapper | None = None) -> tuple[list[dict], dict[str, Any]]:
     """Refit every applicable effect on top of ``current``; rank by held-out gap.
 
     Returns the ranking (best first; effects that cannot be added come last with their
@@ -711,9 +786,9 @@ def rank(prob: Problem, current: Fit, cur_preds: list[np.ndarray], /, *,
     candidate's optimum with its effect switched off fits the identification data better
     than ``current`` (:func:`better_incumbent`), the ranking is against that improved
     current model, returned under the key ``"__incumbent__"`` (a dict: ``fit``,
-    ``preds``, ``from``, identification RSS and held-out gap before and after). With a
-    ``pool`` (:func:`executor`) the candidates are fitted in parallel; every fit is
-    deterministic (seeded), so the result does not depend on it.
+    ``preds``, ``from``, identification RSS and held-out gap before and after). The
+    candidate fits run on ``mapper`` (:func:`pipeline.parallel.mapper`; None: in this
+    process); every fit is deterministic (seeded), so the result does not depend on it.
     """
     bands = model_bands(current, prob.ctx, settings)
     cur_gap = gap_measures(prob.heldout, cur_preds, settings=settings, bands=bands)
@@ -728,17 +803,9 @@ def rank(prob: Problem, current: Fit, cur_preds: list[np.ndarray], /, *,
             continue
         todo.append(name)
     jobs = [(prob, current, cur_preds, cur_gap, n, settings, bands) for n in todo]
-    results = None
-    if pool is not None and len(jobs) > 1:
-        from concurrent.futures.process import BrokenProcessPool
-
-        try:
-            results = list(pool.map(_candidate_job, jobs))
-        except BrokenProcessPool:
-            # A worker died (e.g. a script without an ``if __name__ == "__main__"`` guard
-            # under the spawn start method): the same fits, in this process.
-            results = None
-    if results is None:
+    if mapper is not None and len(jobs) > 1:
+        results = mapper.map(_candidate_job, jobs)
+    else:
         results = [_candidate_job(j) for j in jobs]
     incumbent = None
     better = better_incumbent(prob, current, [f for _, f, _ in results], settings=settings)
@@ -821,7 +888,8 @@ def selected(entry: Mapping[str, Any], gap_before: Mapping[str, Any], /, *,
 
 
 def _select(prob: Problem, base_fit: Fit, cur_preds: list[np.ndarray],
-            base_gap: Mapping[str, Any], /, *, settings: Settings, pool: Any,
+            base_gap: Mapping[str, Any], /, *, settings: Settings,
+            mapper: parallel.Mapper | None,
             say: Callable[[str], None]) -> tuple:
     """Forward selection (issue part 3); returns the final state and the rounds."""
     ctx = prob.ctx
@@ -831,7 +899,7 @@ def _select(prob: Problem, base_fit: Fit, cur_preds: list[np.ndarray],
     reason = "maximum number of effects reached"
     for r in range(settings.max_effects):
         ranking, fits = rank(prob, current, cur_preds, settings=settings,
-                             names=list(settings.candidates) or None, pool=pool,
+                             names=list(settings.candidates) or None, mapper=mapper,
                              progress=lambda n: say(f"round {r + 1}: {n}"))
         inc = fits.pop("__incumbent__", None)
         improved = None
@@ -881,9 +949,7 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
         On an unknown baseline.
     """
     t0 = _time.perf_counter()
-    ranges = dict(mass_range_frac=settings.mass_range_frac,
-                  freq_range_hz=settings.freq_range_hz, zeta_range=settings.zeta_range)
-    spec = fx.ModelSpec.baseline(baseline, **ranges)
+    spec = fx.ModelSpec.baseline(baseline)
     say = progress or (lambda s: None)
     # The markers' impact speed is a direct measurement: the one place it enters the
     # context, where effects read it (impact_velocity's bounds and measured basis).
@@ -891,7 +957,7 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
     prob = replace(prob, ctx=prob.ctx.with_kinematics(kin, z=settings.z))
     # Scales of the bilinear break points / Hunt-Crossley reference: from the baseline's
     # linear one-body version on the identification trial, fixed for the whole diagnosis.
-    lin_spec = fx.ModelSpec(tuple(e for e in spec.effects if e != "bilinear_body"), **ranges)
+    lin_spec = fx.ModelSpec(tuple(e for e in spec.effects if e != "bilinear_body"))
     say(f"fit baseline {baseline}")
     # The search starts from the neutral point and the seeded population only, never from
     # ``starts`` (identify's optimum): every later fit is seeded from this one, so a start
@@ -915,17 +981,12 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
                  sim.predict(base_fit.x_model, [tr])[0] for tr in prob.heldout]
     base_gap = gap_measures(prob.heldout, cur_preds, settings=settings, bands=bands)
 
-    current, steps, rounds = base_fit, [], []
-    first_ranking: list[dict] = []
-    gap_now = base_gap
-    reason = "maximum number of effects reached"
-    pool = executor(settings)
-    try:
-        out = _select(prob, base_fit, cur_preds, base_gap, settings=settings, pool=pool,
+    # spawned worker processes (numba's threading layer must not be forked once started)
+    with parallel.mapper("processes" if settings.jobs > 1 else None, jobs=settings.jobs,
+                         initializer=_worker_init,
+                         initargs=(tuple(settings.effect_modules),)) as m:
+        out = _select(prob, base_fit, cur_preds, base_gap, settings=settings, mapper=m,
                       say=say)
-    finally:
-        if pool is not None:
-            pool.shutdown()
     current, cur_preds, gap_now, steps, rounds, first_ranking, reason = out
     effects_sel = [s["effect"] for s in steps]
     remaining = gap_now["rms_N"]
@@ -958,10 +1019,20 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
         "located": located, "ranking": first_ranking, "rounds": rounds, "verdict": verdict,
         "identification_trials": [t.trial_id for t in prob.ident],
         "heldout_trials": [t.trial_id for t in prob.heldout],
-        "settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},
+        "settings": {**{k: getattr(settings, k) for k in settings.__dataclass_fields__},
+                     **_search_ranges(ctx.search)},
         "seconds": _time.perf_counter() - t0, "_final_fit": current, "_base_fit": base_fit,
         "_ctx": ctx,
     }
+
+
+_RANGES = ("mass_range_frac", "freq_range_hz", "zeta_range", "x_bl_range_frac",
+           "v_bl_range_frac", "alpha_k_range", "alpha_c_range")
+"""The ``[identify]`` search ranges the diagnosis' models use (recorded with its settings)."""
+
+
+def _search_ranges(search: IdentifyConfig) -> dict[str, list[float]]:
+    return {k: [float(v) for v in getattr(search, k)] for k in _RANGES}
 
 
 def _start_check(lin_fit: Fit, starts: Sequence[Mapping[str, float]], /, *,
@@ -1008,6 +1079,6 @@ def _where(located: Mapping[str, Any]) -> dict[str, Any]:
             "gap_to_noise": located["noise"]["gap_to_noise"]}
 
 
-__all__ = ["TrialData", "Settings", "Simulator", "relative_scales", "Fit", "fit",
+__all__ = ["TrialData", "Settings", "settings", "SHIFT_STEP_S", "Simulator", "relative_scales", "Fit", "fit",
            "gap_measures", "locate", "Problem", "rank", "selected", "diagnose",
            "model_bands", "eval_masks"]

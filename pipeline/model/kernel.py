@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import threading
 from dataclasses import dataclass
 from typing import Any, Iterator, Mapping
 
@@ -66,10 +67,29 @@ from ..errors import ModelError
 from . import newmark
 from .simulate import check_options, n_steps_for
 
-# The fast path's vector loops read ~25 and write ~20 arrays; LLVM's default limit of 8
-# run-time pointer-overlap checks would keep them scalar (checks run once per loop).
-_llvm.set_option("pipeline", "-runtime-memory-check-threshold=2048")
-_llvm.set_option("pipeline", "-vectorize-memory-check-threshold=2048")
+#: The one lock around the kernel: numba's parallel regions (workqueue layer) and the
+#: thread-local thread count are not safe to enter from two Python threads at once (dask
+#: workers with several threads, in-process clusters). Every call of the jitted loops
+#: goes through :func:`simulate_batch`, which holds it.
+_LOCK = threading.Lock()
+_COMPILE_OPTIONS_SET = False
+
+
+def _set_compile_options() -> None:
+    """LLVM options for the kernel's loops, set once, just before its first compilation.
+
+    The fast path's vector loops read ~25 and write ~20 arrays; LLVM's default limit of 8
+    run-time pointer-overlap checks would keep them scalar (checks run once per loop).
+    They are process-wide LLVM options, so they are set only when this kernel is about to
+    be compiled (or loaded from numba's cache), never merely because the module was
+    imported. Called under :data:`_LOCK`.
+    """
+    global _COMPILE_OPTIONS_SET
+    if _COMPILE_OPTIONS_SET:
+        return
+    _llvm.set_option("pipeline", "-runtime-memory-check-threshold=2048")
+    _llvm.set_option("pipeline", "-vectorize-memory-check-threshold=2048")
+    _COMPILE_OPTIONS_SET = True
 
 #: Parameter names and defaults (None: required). Units: kg, N/m, N*s/m, m/s, m, Hz.
 PARAMS: dict[str, float | None] = {
@@ -1086,9 +1106,11 @@ def simulate_batch(params: Mapping[str, Any], /, *, body: str = "linear", surfac
         run, run_flags = _run_fast, ffl
     else:
         run, run_flags = _run, flags
-    with _threads_for(n):
-        run(par, run_flags, h, float(g), n_steps, s_idx.astype(np.int64), s_a, s_b, meas, out,
-            samples, chunk)
+    with _LOCK:
+        _set_compile_options()
+        with _threads_for(n):
+            run(par, run_flags, h, float(g), n_steps, s_idx.astype(np.int64), s_a, s_b, meas, out,
+                samples, chunk)
     return BatchResult(peak_child_force=out[_O_PKC].copy(), peak_plate_force=out[_O_PKP].copy(),
                        t_peak_child=out[_O_TPC].copy(), t_peak_plate=out[_O_TPP].copy(),
                        contact_duration=out[_O_DUR].copy(),

@@ -34,8 +34,8 @@ Where the simulated histories come from, in this order:
    holding datasets ``t`` (s since first contact), ``plate_force`` (N) and optionally
    ``child_force`` (N). ``<model group>`` is ``/identify/<model>``;
 2. the identify stage's fit ``/identify/<model>/fit`` for the identification test;
-3. otherwise, for ``/identify/<model>``, a simulation with the engine through the identify
-   stage's helpers from the identified parameters (see :func:`_simulate_identified`).
+3. otherwise, for ``/identify/<model>``, a simulation with the engine from the identified
+   parameters (see :func:`simulate_identified`).
 
 The diagnosis's augmented model: ``/diagnose/<baseline>/curves/<height>`` (datasets ``t``
 since impact, ``measured``, ``baseline``, ``augmented`` at the measured samples, attr
@@ -43,9 +43,10 @@ since impact, ``measured``, ``baseline``, ``augmented`` at the measured samples,
 model) and ``/residual/augmented_<baseline>`` (its measured - augmented), logged on the
 named trial's time base.
 
-The residual is the measured vertical force, tared by its mean over the 100 ms before the
-impact (the model force is tared too, see :func:`tare`), minus the simulated plate force
-interpolated at the measured sample instants.
+The residual is the measured vertical force, tared as every consumer tares it (the one
+tare definition, ``[screen] tare_s`` and ``tare_guard_s``, read through
+:class:`~pipeline.stages._common.ArchiveView`; the model force is tared too), minus the
+simulated plate force interpolated at the measured sample instants.
 
 The export does not modify the archive: its input hash and configuration are recorded in
 the MCAP file's ``pipeline`` metadata record, and a rerun with both unchanged is skipped.
@@ -53,10 +54,9 @@ the MCAP file's ``pipeline`` metadata record, and a rerun with both unchanged is
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import h5py
 import numpy as np
@@ -66,12 +66,14 @@ from ..config import ExportConfig, as_dict
 from ..errors import ArchiveError
 from ..io import archive as arc
 from ..io import mcaplog
-from ._common import hash_groups
+from ..model.identification import fitted_curve
+from . import _mcap_channels as _mcap
+from ._common import ArchiveView, hash_groups
 
 STAGE = "export"
 #: Bump when the channel layout changes, so existing files are rewritten.
 EXPORT_FORMAT = "2"
-PLATE_FIELDS = ("Fx", "Fy", "Fz", "Mx", "My", "Mz", "COPx", "COPy")
+PLATE_FIELDS = _mcap.PLATE_FIELDS
 
 
 def inputs(f: h5py.File, /) -> list[str]:
@@ -81,10 +83,6 @@ def inputs(f: h5py.File, /) -> list[str]:
 
 def _input_hash(f: h5py.File, config: ExportConfig) -> str:
     return arc.content_hash(hash_groups(f, inputs(f)), as_dict(config), EXPORT_FORMAT)
-
-
-def _attrs(g: h5py.Group | None) -> dict[str, Any]:
-    return arc.read_dict(g) if g is not None else {}
 
 
 def _group(f: h5py.File, path: str) -> h5py.Group | None:
@@ -131,49 +129,39 @@ def stored_history(f: h5py.File, /, *, model_group: str, model: str, test: str
     return None
 
 
-def _simulate_identified(f: h5py.File, model: str, test: str, drop_height_m: float,
+def simulate_identified(view: ArchiveView, model: str, test: str, drop_height_m: float,
                          dt: float) -> dict[str, np.ndarray] | None:
     """Simulate ``test`` with the parameters the identify stage stored for ``model``.
 
-    Uses the identify stage's own helpers (body from ``parameters/*_si``, the session's
-    datasheet plate, its coupling scheme) with the impact velocity sqrt(2 g h) of this
-    test's drop height; 30 ms after first contact, every 0.1 ms. Returns None when the
-    engine, the stage or the parameters are missing.
+    Uses the identification's model (:func:`pipeline.model.identification.fitted_curve`:
+    body from ``parameters/*_si``, the session's datasheet plate from the archive view,
+    the recorded coupling scheme) with the impact velocity
+    sqrt(2 g h) of this test's drop height (``g`` as identify recorded it); 30 ms after
+    first contact, every ``dt`` s.
+    Returns None when the stage stored no parameters for ``model``.
+
+    Raises
+    ------
+    ArchiveError
+        If the stored parameters do not fit the model, or the session has no valid plate.
     """
+    f = view.f
     g = _group(f, f"/identify/{model}")
     if g is None or "parameters" not in g:
-        return None
-    try:
-        from . import identify
-    except ImportError:
         return None
     params = arc.read_dict(g["parameters"])
     si = {k[:-3]: float(v) for k, v in params.items() if k.endswith("_si")}
     coupling = str(g.attrs.get("coupling", "monolithic"))
+    grav = view.identify_config(model).g  # the g identify used, not a default of its own
     try:
-        surface = identify.session_plate(arc.session_meta(f))
-        curve = identify.fitted_curve(model, si, surface,
-                                      impact_velocity=math.sqrt(2 * 9.81 * drop_height_m),
-                                      dt=dt, coupling=coupling, duration=0.03,
-                                      sample_times=np.zeros(1))
-    except (KeyError, TypeError, ImportError) as exc:  # parameters of another layout
+        curve = fitted_curve(model, si, view.surface,
+                             impact_velocity=math.sqrt(2 * grav * drop_height_m), dt=dt,
+                             coupling=coupling, duration=0.03, sample_times=np.zeros(1),
+                             g=grav)
+    except (KeyError, TypeError) as exc:  # parameters of another layout
         raise ArchiveError(f"cannot simulate the identified {model} model: {exc}",
                            file=f.filename, field=f"identify/{model}/parameters") from None
     return {k: np.asarray(curve[k], float) for k in ("t", "plate_force", "child_force")}
-
-
-def tare(trial: Any, impact_time_s: float, /, *, window_s: float = 0.1,
-         guard_s: float = 0.002) -> float:
-    """Mean vertical force (N) over ``window_s`` before ``impact_time_s - guard_s``.
-
-    The model's plate force is tared (static weight removed), so the measured force is
-    compared after removing its own pre-impact level. 0 if there is no such stretch.
-    """
-    t = trial.plate.time
-    sel = (t < impact_time_s - guard_s) & (t >= impact_time_s - guard_s - window_s)
-    fz = np.asarray(trial.plate["Fz"], float)[sel]
-    fz = fz[np.isfinite(fz)]
-    return float(fz.mean()) if fz.size else 0.0
 
 
 def _ceil_s(t: float) -> float:
@@ -211,14 +199,14 @@ def _trial_context(f: h5py.File) -> tuple[dict[str, str], dict[str, Any]]:
     for test in (f["tests"] if "tests" in f else {}):
         g = _group(f, f"tests/{test}/represent")
         if g is not None:
-            a = _attrs(g)
+            a = arc.read_dict(g)
             tests[test] = a
             if a.get("representative"):
                 rep[str(a["representative"])] = test
     return rep, tests
 
 
-def _model_sources(f: h5py.File) -> list[tuple[str, str]]:
+def model_sources(f: h5py.File, /) -> list[tuple[str, str]]:
     """``[(model name, archive group)]`` of the identified models."""
     return [(m, f"/identify/{m}") for m in sorted(f["identify"])] if "identify" in f else []
 
@@ -238,9 +226,7 @@ def augmented_curves(f: h5py.File, /) -> dict[str, list[dict[str, Any]]]:
 
 
 def _write_augmented(log: mcaplog.McapLog, trial: Any, origin: float, test: str,
-                     impact: float | None, curves: list[dict[str, Any]]) -> set[str]:
-    if impact is None:
-        return set()
+                     impact: float, curves: list[dict[str, Any]]) -> set[str]:
     written = set()
     for c in curves:
         model = c["model"]
@@ -303,8 +289,9 @@ def run(archive_path: str | Path, /, *, out: str | Path, config: ExportConfig | 
 
 def _write(f: h5py.File, out: Path, config: ExportConfig, input_hash: str) -> dict[str, Any]:
     bases = time_bases(f, gap_s=config.trial_gap_s)
+    view = ArchiveView(f)
     rep_of, tests = _trial_context(f)
-    models = _model_sources(f)
+    models = model_sources(f)
     augmented = augmented_curves(f)
     ns = mcaplog.seconds_to_ns
     exported_models: set[str] = set()
@@ -324,11 +311,11 @@ def _write(f: h5py.File, out: Path, config: ExportConfig, input_hash: str) -> di
         for tid in arc.trial_ids(f, status=None):
             g = f["trials"][tid]
             origin, t0, _t1 = bases[tid]
-            row = json_attr(g, "manifest_row")
-            screen = _attrs(_group(g, "screen"))
+            row = view.manifest(tid)
+            screen = view.screen(tid) if "screen" in g else {}
             log.write("/trial", log_time_ns=ns(origin + t0), message={
                 "trial_id": tid, "test": str(row.get("test", "")),
-                "drop_height_m": _float(row.get("drop_height_m")),
+                "drop_height_m": _mcap.finite(row.get("drop_height_m")),
                 "status": str(g.attrs["status"]), "reason": str(g.attrs.get("reason", "")),
                 "verdict": screen.get("verdict"), "reasons": [str(r) for r in
                                                               screen.get("reasons", [])],
@@ -336,19 +323,17 @@ def _write(f: h5py.File, out: Path, config: ExportConfig, input_hash: str) -> di
                 "log_offset_s": origin + t0, "source": str(g.attrs.get("source", ""))})
             if g.attrs["status"] != "read":
                 continue
-            trial = arc.read_trial(f, tid)
-            _write_plate(log, trial, origin, str(row.get("test", "")))
+            trial = view.trial(tid)
+            _mcap.write_plate(log, trial, origin, str(row.get("test", "")))
             if config.markers and trial.markers is not None:
-                _write_markers(log, trial, origin)
-            _write_events(log, tid, origin, screen, _attrs(_group(g, "peaks")))
+                _mcap.write_markers(log, trial, origin)
+            _mcap.write_events(log, tid, origin, screen, view.peaks(tid) if "peaks" in g else {})
             if tid in rep_of:
-                exported_models |= _write_models(f, log, trial, origin, rep_of[tid],
-                                                 tests[rep_of[tid]], screen, row, models,
-                                                 config)
+                exported_models |= _write_models(view, log, tid, origin, rep_of[tid],
+                                                 models, config)
             if tid in augmented:
-                exported_models |= _write_augmented(log, trial, origin, str(row.get("test", "")),
-                                                    _float(screen.get("impact_time_s")),
-                                                    augmented[tid])
+                exported_models |= _write_augmented(log, trial, origin, view.test_of(tid),
+                                                    view.impact_time_s(tid), augmented[tid])
         counts = dict(log.counts)
     return {"out": str(out), "input_hash": input_hash, "trials": len(bases),
             "messages": counts, "models": sorted(exported_models),
@@ -356,99 +341,17 @@ def _write(f: h5py.File, out: Path, config: ExportConfig, input_hash: str) -> di
             "time_base": f"sequential, whole-second origins, gap >= {config.trial_gap_s} s"}
 
 
-def json_attr(g: h5py.Group, name: str) -> dict[str, Any]:
-    """A JSON attribute of ``g`` as a dict ({} if absent)."""
-    return json.loads(g.attrs[name]) if name in g.attrs else {}
-
-
-def _float(v: Any) -> float | None:
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        return None
-    return x if math.isfinite(x) else None
-
-
-def _write_plate(log: mcaplog.McapLog, trial: Any, origin: float, test: str) -> None:
-    t = trial.plate.time
-    cols = {k: np.asarray(trial.plate.data[k], float) for k in PLATE_FIELDS
-            if k in trial.plate.data}
-    for i in range(t.shape[0]):
-        msg: dict[str, Any] = {"trial_id": trial.trial_id, "test": test, "t": float(t[i])}
-        for k, col in cols.items():
-            msg[k] = float(col[i])
-        log.write("/plate", log_time_ns=mcaplog.seconds_to_ns(origin + t[i]), message=msg)
-
-
-#: Sphere colours of the 3D view: head, shoulders, pelvis, hands, feet (RGBA 0-1).
-_MARKER_COLOURS = {"FHD": (0.9, 0.2, 0.2), "SHO": (0.2, 0.5, 0.9), "ASI": (0.2, 0.7, 0.3),
-                   "FIN": (0.9, 0.6, 0.1), "TOE": (0.6, 0.3, 0.8)}
-MARKER_DIAMETER_M = 0.014
-
-
-def _scene(trial_id: str, t_ns: int, markers: Mapping[str, Any]) -> dict[str, Any]:
-    """A foxglove.SceneUpdate with one sphere per visible marker (frame 'lab', m)."""
-    spheres = []
-    for name, p in markers.items():
-        if p is None:
-            continue
-        r, g, b = _MARKER_COLOURS.get(name[-3:], (0.5, 0.5, 0.5))
-        spheres.append({"pose": {"position": p, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0,
-                                                               "w": 1.0}},
-                        "size": {"x": MARKER_DIAMETER_M, "y": MARKER_DIAMETER_M,
-                                 "z": MARKER_DIAMETER_M},
-                        "color": {"r": r, "g": g, "b": b, "a": 1.0}})
-    entity = {"timestamp": mcaplog.stamp(t_ns), "frame_id": "lab", "id": "dummy",
-              "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
-              "metadata": [{"key": "trial_id", "value": trial_id}], "arrows": [], "cubes": [],
-              "spheres": spheres, "cylinders": [], "lines": [], "triangles": [], "texts": [],
-              "models": []}
-    return {"deletions": [], "entities": [entity]}
-
-
-def _write_markers(log: mcaplog.McapLog, trial: Any, origin: float) -> None:
-    t = trial.markers.time
-    data = {k: np.asarray(v, float) for k, v in trial.markers.data.items()}
-    for i in range(t.shape[0]):
-        markers = {}
-        for k, arr in data.items():
-            p = arr[i]
-            markers[k] = (None if not np.all(np.isfinite(p))
-                          else {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])})
-        t_ns = mcaplog.seconds_to_ns(origin + t[i])
-        log.write("/markers", log_time_ns=t_ns,
-                  message={"trial_id": trial.trial_id, "t": float(t[i]), "markers": markers})
-        log.write("/markers/scene", log_time_ns=t_ns,
-                  message=_scene(trial.trial_id, t_ns, markers))
-
-
-def _write_events(log: mcaplog.McapLog, tid: str, origin: float, screen: Mapping[str, Any],
-                  peaks: Mapping[str, Any]) -> None:
-    events = []
-    if _float(screen.get("impact_time_s")) is not None:
-        events.append(("impact", float(screen["impact_time_s"]), None))
-    for p in "ABCD":
-        if _float(peaks.get(f"t_{p}")) is not None:
-            events.append((p, float(peaks[f"t_{p}"]), _float(peaks.get(f"F_{p}"))))
-    for name, t, value in sorted(events, key=lambda e: e[1]):
-        log.write("/events", log_time_ns=mcaplog.seconds_to_ns(origin + t),
-                  message={"trial_id": tid, "name": name, "t": t, "value": value})
-
-
-def _write_models(f: h5py.File, log: mcaplog.McapLog, trial: Any, origin: float, test: str,
-                  rep: Mapping[str, Any], screen: Mapping[str, Any], row: Mapping[str, Any],
-                  models: list[tuple[str, str]], config: ExportConfig) -> set[str]:
-    impact = _float(screen.get("impact_time_s"))
-    if impact is None:
-        impact = _float(rep.get("impact_time_s"))
-    if impact is None:
-        return set()
-    height = _float(row.get("drop_height_m"))
+def _write_models(view: ArchiveView, log: mcaplog.McapLog, tid: str, origin: float,
+                  test: str, models: list[tuple[str, str]], config: ExportConfig) -> set[str]:
+    """The model and residual channels of the representative trial ``tid`` of ``test``."""
+    f = view.f
+    impact = view.impact_time_s(tid)
+    height = view.drop_height_m(tid)
     written = set()
     for model, group in models:
         hist = stored_history(f, model_group=group, model=model, test=test)
-        if hist is None and group.startswith("/identify/") and height is not None:
-            hist = _simulate_identified(f, model, test, height, config.sim_dt)
+        if hist is None and group.startswith("/identify/"):
+            hist = simulate_identified(view, model, test, height, config.sim_dt)
         if hist is None:
             continue
         written.add(model)
@@ -458,16 +361,16 @@ def _write_models(f: h5py.File, log: mcaplog.McapLog, trial: Any, origin: float,
         child = hist.get("child_force")
         for i, ts in enumerate(hist["t"]):
             log.write(topic, log_time_ns=mcaplog.seconds_to_ns(origin + impact + ts), message={
-                "trial_id": trial.trial_id, "test": test, "model": model,
+                "trial_id": tid, "test": test, "model": model,
                 "t_since_impact": float(ts), "plate_force": float(hist["plate_force"][i]),
                 "child_force": None if child is None else float(child[i])})
-        t_rel = trial.plate.time - impact
+        t_rel, tared = view.tared(tid)
         keep = (t_rel >= hist["t"][0]) & (t_rel <= hist["t"][-1])
         sim = np.interp(t_rel[keep], hist["t"], hist["plate_force"])
-        meas = np.asarray(trial.plate["Fz"], float)[keep] - tare(trial, impact)
-        for tr, m, s, tabs in zip(t_rel[keep], meas, sim, trial.plate.time[keep]):
+        t_abs = view.trial(tid).plate.time[keep]
+        for tr, m, s, tabs in zip(t_rel[keep], tared[keep], sim, t_abs):
             log.write(rtopic, log_time_ns=mcaplog.seconds_to_ns(origin + tabs), message={
-                "trial_id": trial.trial_id, "test": test, "model": model,
+                "trial_id": tid, "test": test, "model": model,
                 "t_since_impact": float(tr), "measured": float(m), "simulated": float(s),
                 "residual": float(m - s)})
     return written
@@ -498,4 +401,5 @@ def summary(out: str | Path, /) -> dict[str, Any]:
     return {"out": str(out), "input_hash": meta.get("input_hash"), "messages": counts}
 
 
-__all__ = ["run", "summary", "inputs", "time_bases", "stored_history", "STAGE"]
+__all__ = ["run", "summary", "inputs", "time_bases", "stored_history", "model_sources",
+           "simulate_identified", "augmented_curves", "STAGE"]

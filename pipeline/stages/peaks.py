@@ -6,14 +6,14 @@ of the accepted ones. Output: ``/trials/<id>/peaks`` of each accepted trial (att
 ``F_max_poly_sigma``, ``F_max_pulse`` +- ``F_max_pulse_sigma`` in N, all relative to the
 pre-impact baseline level) and the Table 1 summary per test.
 
-Estimates (see :mod:`pipeline.stages._signal`)
+Estimates (see :mod:`pipeline.dsp`)
 ----------------------------------------------
 * ``F_max_poly`` (the paper's): a polynomial of order ``poly_order`` fitted by least
   squares to the samples with index iA..iD, both included, where iA is the last sample in
   the noise band before the rise and iD the first sample below the baseline after the
   main peak ('all'); 'upper' drops the interior local minima. Its uncertainty combines the
   noise propagated through the fit and the spread caused by the sampling phase (parametric
-  bootstrap of the fitted pulse: :func:`~pipeline.stages._signal.poly_sampling_spread`).
+  bootstrap of the fitted pulse: :func:`~pipeline.dsp.poly_sampling_spread`).
 * ``F_max_pulse``: maximum of the fitted continuous pulse model (Kelvin-Voigt pulse through
   the SDOF plate), with its covariance-propagated uncertainty.
 
@@ -36,9 +36,8 @@ from ..errors import ArchiveError, ConfigError, InputError
 from ..io import archive as arc
 from ..progress import progress
 from . import _common
-from . import _signal as sig
+from .. import dsp as sig
 from ._common import accepted_ids
-from .screen import plate_constants
 
 STAGE = "peaks"
 
@@ -50,7 +49,7 @@ def inputs(f: h5py.File) -> list[str]:
 
 
 def onset_from_screen(d: dict[str, Any], /) -> sig.Onset:
-    """Rebuild the screen's :class:`~pipeline.stages._signal.Onset` from its stored attrs."""
+    """Rebuild the screen's :class:`~pipeline.dsp.Onset` from its stored attrs."""
     try:
         i = int(d["onset_index"])
         return sig.Onset(index=i, time=float(d["impact_time_s"]),
@@ -151,7 +150,8 @@ def run(archive: str | Path, /, *, config: PeaksConfig, force: bool = False,
     else:
         k_sigma = screen_config.onset_k_sigma
     with arc.update(archive) as f:
-        plate_hz, plate_zeta = plate_constants(arc.session_meta(f))
+        plate = _common.ArchiveView(f).plate
+        plate_hz, plate_zeta = plate["natural_frequency_hz"], plate["damping_ratio"]
         ids = accepted_ids(f)
         for tid in arc.trial_ids(f, status="read"):
             if tid not in ids and STAGE in f["trials"][tid]:
@@ -187,13 +187,13 @@ def summary(archive: str | Path, /) -> dict[str, Any]:
     """
     with arc.open_read(archive) as f:
         _common.require_stage(f, STAGE, file=str(archive))
-        rows = []
+        rows, view = [], _common.ArchiveView(f)
         for tid in arc.trial_ids(f, status="read"):
             g = f["trials"][tid]
             if STAGE not in g:
                 continue
             d = arc.read_dict(g[STAGE])
-            row = json.loads(g.attrs["manifest_row"])
+            row = view.manifest(tid)
             rows.append({"id": tid, "test": row.get("test"),
                          "drop_height_m": row.get("drop_height_m"),
                          **{k: d.get(k) for k in ("t_A", "t_B", "t_C", "t_D", "F_B", "F_C",

@@ -7,7 +7,8 @@ accepted ones. Output: ``/tests/<T>/represent`` per test with accepted trials: d
 sub-sample impact instant), ``distances__json`` ({id: sum of squared differences to the
 mean, N^2}), ``trials__json`` (row order of ``traces``).
 
-Method: each accepted trial's vertical force minus its baseline level is resampled onto
+Method: each accepted trial's vertical force minus its tare (the one tare definition,
+``[screen] tare_s``, read through :class:`~pipeline.stages._common.ArchiveView`) is resampled onto
 the grid ``impact_time + t``, ``t = -pre_s .. window_s`` at the plate's sample interval
 (``interpolation``: band-limited windowed sinc by default, cubic spline, or linear), so
 trials are aligned at their sub-sample impact instants; the mean over trials at each grid
@@ -17,7 +18,6 @@ differences to the average is the representative (paper §2).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +30,7 @@ from ..errors import ArchiveError, ConfigError
 from ..io import archive as arc
 from ..progress import progress
 from . import _common
-from . import _signal as sig
+from .. import dsp as sig
 from ._common import accepted_ids
 
 STAGE = "represent"
@@ -40,15 +40,6 @@ def inputs(f: h5py.File) -> list[str]:
     """Archive paths this stage reads."""
     paths = [f"trials/{tid}/screen" for tid in arc.trial_ids(f, status="read")]
     return paths + [f"trials/{tid}/raw/plate" for tid in accepted_ids(f)]
-
-
-def by_test(f: h5py.File) -> dict[str, list[str]]:
-    """Accepted trial ids grouped by test, manifest order."""
-    out: dict[str, list[str]] = {}
-    for tid in accepted_ids(f):
-        test = str(json.loads(f["trials"][tid].attrs["manifest_row"]).get("test"))
-        out.setdefault(test, []).append(tid)
-    return out
 
 
 def run(archive: str | Path, /, *, config: RepresentConfig, force: bool = False
@@ -89,7 +80,8 @@ def run(archive: str | Path, /, *, config: RepresentConfig, force: bool = False
         if _common.skip_if_current(f, STAGE, config=cfg, input_hash=h, force=force):
             return {**summary(archive), "skipped": True}
     with arc.update(archive) as f:
-        groups = by_test(f)
+        view = _common.ArchiveView(f)
+        groups = view.by_test()
         tests = f.require_group("tests")
         for test in list(tests):
             if STAGE in tests[test] and test not in groups:
@@ -97,11 +89,9 @@ def run(archive: str | Path, /, *, config: RepresentConfig, force: bool = False
         for test, ids in progress(list(groups.items()), label="represent"):
             traces, impacts, grid = [], {}, None
             for tid in ids:
-                g = f["trials"][tid]
-                scr = g["screen"].attrs
-                t_imp = float(scr["impact_time_s"])
-                level = float(scr["baseline_level_N"])
-                trial = arc.read_trial(f, tid)
+                t_imp = view.impact_time_s(tid)
+                level = view.tare(tid).level
+                trial = view.trial(tid)
                 dt = 1.0 / trial.plate.rate
                 if grid is None:
                     n_pre = int(round(config.pre_s / dt))

@@ -7,11 +7,11 @@ and the onset details used by ``peaks``), see ``schemas/stages_screen_peaks_repr
 
 Method
 ------
-1. **Onset** (:func:`pipeline.stages._signal.find_onset`): the vertical force leaves the
+1. **Onset** (:func:`pipeline.dsp.find_onset`): the vertical force leaves the
    pre-impact noise band ``level + onset_k_sigma * sigma`` (baseline window
    ``baseline_s`` before the rise, robust sigma). Sub-sample instant: when the impulse has
    a point D (the plate goes into tension, as for a drop on a force plate), the ``t0`` of
-   the pulse-model fit (:func:`~pipeline.stages._signal.fit_pulse`: the whole A-D shape
+   the pulse-model fit (:func:`~pipeline.dsp.fit_pulse`: the whole A-D shape
    pins the contact instant); otherwise, or if that fit is poor (residual RMS above
    ``pulse_max_rms_frac`` of the peak), the rising-edge back-extrapolation.
 2. **Angle**: between the vertical and the line mid(LFHD, RFHD) -> mid(LASI, RASI) at the
@@ -44,7 +44,7 @@ from ..io import archive as arc
 from ..progress import progress
 from ..trial import Trial
 from . import _common
-from . import _signal as sig
+from .. import dsp as sig
 
 STAGE = "screen"
 HEAD = ("LFHD", "RFHD")
@@ -70,25 +70,13 @@ def _check(config: ScreenConfig) -> None:
     if config.limb_plate_rule not in ("both", "either", "none"):
         raise ConfigError(f"limb_plate_rule must be 'both', 'either' or 'none', got "
                           f"{config.limb_plate_rule!r}", field="screen.limb_plate_rule")
-    if config.onset_k_sigma <= 0 or config.baseline_s <= 0 or config.limb_window_s <= 0:
-        raise ConfigError("onset_k_sigma, baseline_s and limb_window_s must be positive",
-                          field="screen")
-
-
-def plate_constants(session: dict[str, Any]) -> tuple[float, float]:
-    """Plate natural frequency (Hz) and damping ratio from session.toml's [plate] table.
-
-    Raises
-    ------
-    ArchiveError
-        If they are missing.
-    """
-    plate = session.get("plate", {})
-    try:
-        return float(plate["natural_frequency_hz"]), float(plate["damping_ratio"])
-    except (KeyError, TypeError, ValueError):
-        raise ArchiveError("session has no [plate] natural_frequency_hz / damping_ratio",
-                           field="session/plate") from None
+    if (config.onset_k_sigma <= 0 or config.baseline_s <= 0 or config.limb_window_s <= 0
+            or config.tare_s <= 0):
+        raise ConfigError("onset_k_sigma, baseline_s, limb_window_s and tare_s must be "
+                          "positive", field="screen")
+    if config.tare_guard_s < 0:
+        raise ConfigError(f"tare_guard_s must be >= 0, got {config.tare_guard_s}",
+                          field="screen.tare_guard_s")
 
 
 def surface_z(trial: Trial, session: dict[str, Any]) -> tuple[float, str]:
@@ -223,6 +211,29 @@ def judge_trial(trial: Trial, /, *, config: ScreenConfig, plate_hz: float,
     return _verdict(out, reasons, undecided, ev)
 
 
+def _tare(trial: Trial, res: dict[str, Any], config: ScreenConfig) -> dict[str, Any]:
+    """The tare definition and level stored with the verdict (read by ArchiveView).
+
+    A trial whose tare stretch is unusable cannot be analysed, so an accepted trial
+    becomes 'cannot_judge' with the reason.
+    """
+    out: dict[str, Any] = {"tare_s": config.tare_s, "tare_guard_s": config.tare_guard_s}
+    t_imp = float(res.get("impact_time_s", float("nan")))
+    if not np.isfinite(t_imp):
+        return out
+    try:
+        ta = sig.tare(trial.plate.time, trial.plate["Fz"], impact_time=t_imp,
+                      window_s=config.tare_s, guard_s=config.tare_guard_s)
+    except InputError as exc:
+        out["tare_error"] = exc.detail
+        if res.get("verdict") == "accepted":
+            out.update({"accepted": False, "verdict": "cannot_judge",
+                        "reasons": list(res.get("reasons", [])) + [f"tare: {exc.detail}"]})
+        return out
+    out.update({"tare_level_N": ta.level, "tare_noise_N": ta.noise_sd, "tare_n": ta.n})
+    return out
+
+
 def _with_time(onset: sig.Onset, t0: float) -> sig.Onset:
     from dataclasses import replace
 
@@ -271,13 +282,15 @@ def run(archive: str | Path, /, *, config: ScreenConfig, force: bool = False) ->
                                file=str(archive), field="trials")
     with arc.update(archive) as f:
         session = arc.session_meta(f)
-        plate_hz, plate_zeta = plate_constants(session)
+        plate = _common.ArchiveView(f).plate
+        plate_hz, plate_zeta = plate["natural_frequency_hz"], plate["damping_ratio"]
         ids = arc.trial_ids(f, status="read")
         for tid in progress(ids, label="screen"):
             trial = arc.read_trial(f, tid)
             res = judge_trial(trial, config=config, plate_hz=plate_hz, plate_zeta=plate_zeta,
                               surface=surface_z(trial, session))
             g = arc.replace_group(f["trials"][tid], STAGE)
+            res.update(_tare(trial, res, config))
             ev = res.pop("limb_evidence")
             arc.write_dict(g, res)
             g.attrs["limb_evidence__json"] = arc.dumps(ev)  # one attr, as CONTRACTS.md says
@@ -297,9 +310,10 @@ def summary(archive: str | Path, /) -> dict[str, Any]:
         _common.require_stage(f, STAGE, file=str(archive))
         rows, counts, why = [], {v: 0 for v in VERDICTS}, {}
         failed = 0
+        view = _common.ArchiveView(f)
         for tid in arc.trial_ids(f, status=None):
             g = f["trials"][tid]
-            test = json.loads(g.attrs["manifest_row"]).get("test")
+            test = view.manifest(tid).get("test")
             if g.attrs["status"] != "read":
                 failed += 1
                 rows.append({"id": tid, "test": test, "verdict": "failed_at_ingest",

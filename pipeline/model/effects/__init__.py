@@ -40,11 +40,12 @@ from __future__ import annotations
 
 import importlib
 import pkgutil
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar, Iterable, Mapping
 
 import numpy as np
 
+from ...config import IdentifyConfig
 from ...errors import ConfigError, ModelError
 
 # --------------------------------------------------------------------------- context
@@ -91,6 +92,10 @@ class ModelContext:
     z: float = 3.0
     """Significance (in standard errors) of the diagnosis: the half-width of measurement
     constraints is ``z * sem``."""
+    search: IdentifyConfig = field(default_factory=IdentifyConfig)
+    """The ``[identify]`` section whose search ranges the models use (child mass
+    fraction, frequency, damping ratio; bilinear break points and ratios), so that the
+    diagnosis searches the same space as identify."""
 
     def with_scales(self, *, x_max: float, v_max: float) -> "ModelContext":
         return replace(self, x_max=float(x_max), v_max=float(v_max))
@@ -323,18 +328,33 @@ class Coordinate:
     owner: str  # "base" or an effect name
 
 
+def _coordinate(name: str, bounds: tuple[float, float], neutral: float,
+                unit: str) -> Coordinate:
+    """A base coordinate in ``bounds``; its neutral value clipped into them."""
+    lo, hi = float(bounds[0]), float(bounds[1])
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+        raise ModelError(f"range must satisfy lo < hi, got ({lo}, {hi})", field=name)
+    return Coordinate(name, lo, hi, float(np.clip(neutral, lo, hi)), unit, "base")
+
+
+def search_param(name: str, bounds: tuple[float, float], neutral: float, unit: str,
+                 doc: str) -> EffectParam:
+    """An :class:`EffectParam` over a configured range, its neutral value clipped into it."""
+    lo, hi = float(bounds[0]), float(bounds[1])
+    return EffectParam(name, lo, hi, float(np.clip(neutral, lo, hi)) if lo < hi else neutral,
+                       unit, doc)
+
+
 @dataclass(frozen=True)
 class ModelSpec:
     """The base model plus an ordered tuple of effects.
 
     Search coordinates: ``mass_frac`` (fraction of the dummy mass), ``freq_hz``, ``zeta``
-    of the child, then each effect's parameters in order.
+    of the child, within the context's ``[identify]`` ranges (``ctx.search``), then each
+    effect's parameters in order.
     """
 
     effects: tuple[str, ...] = ()
-    mass_range_frac: tuple[float, float] = (0.25, 1.0)
-    freq_range_hz: tuple[float, float] = (5.0, 200.0)
-    zeta_range: tuple[float, float] = (0.01, 0.70)
 
     def __post_init__(self) -> None:
         seen: tuple[str, ...] = ()
@@ -345,7 +365,7 @@ class ModelSpec:
             seen += (e,)
 
     @classmethod
-    def baseline(cls, name: str, /, **ranges: Any) -> "ModelSpec":
+    def baseline(cls, name: str, /) -> "ModelSpec":
         """The spec of a named baseline (``rigid``, ``linear``, ``bilinear``).
 
         Raises
@@ -356,7 +376,7 @@ class ModelSpec:
         if name not in BASELINES:
             raise ConfigError(f"unknown baseline {name!r} (known: {', '.join(BASELINES)})",
                               field="baseline")
-        return cls(BASELINES[name], **ranges)
+        return cls(BASELINES[name])
 
     def plus(self, effect: str, /) -> "ModelSpec":
         return replace(self, effects=self.effects + (effect,))
@@ -370,9 +390,10 @@ class ModelSpec:
         return out
 
     def coordinates(self, ctx: ModelContext, /) -> tuple[Coordinate, ...]:
-        base = (Coordinate("mass_frac", *self.mass_range_frac, 0.6, "-", "base"),
-                Coordinate("freq_hz", *self.freq_range_hz, 70.0, "Hz", "base"),
-                Coordinate("zeta", *self.zeta_range, 0.25, "-", "base"))
+        sr = ctx.search
+        base = (_coordinate("mass_frac", sr.mass_range_frac, 0.6, "-"),
+                _coordinate("freq_hz", sr.freq_range_hz, 70.0, "Hz"),
+                _coordinate("zeta", sr.zeta_range, 0.25, "-"))
         extra = tuple(Coordinate(p.name, p.lo, p.hi, p.neutral, p.unit, e)
                       for e in self.effects for p in get(e).parameters(ctx))
         names_ = [c.name for c in base + extra]
@@ -426,4 +447,5 @@ def plate_si(ctx: ModelContext, *, mass_ratio=1.0, freq_ratio=1.0,
 
 
 __all__ = ["ModelContext", "EffectParam", "Effect", "register", "registry", "names", "get",
-           "load_modules", "BUILTIN", "BASELINES", "Coordinate", "ModelSpec", "plate_si"]
+           "load_modules", "BUILTIN", "BASELINES", "Coordinate", "ModelSpec", "plate_si",
+           "search_param"]

@@ -3,8 +3,10 @@
 Stiffness k1 below the break displacement x_bl and alpha_k * k1 above it; damping c1 below
 the break velocity v_bl and alpha_c * c1 above (paper §3.2 step IV). The break points are
 searched as fractions of the current model's peak relative displacement ``x_max`` and
-velocity ``v_max`` on the identification trial (paper §4 ranges 0.25-0.75) and handed to
-the kernel in absolute units (m, m/s). alpha_k = alpha_c = 1 is the linear body.
+velocity ``v_max`` on the identification trial, within the ``[identify]`` ranges
+``x_bl_range_frac``, ``v_bl_range_frac``, ``alpha_k_range`` and ``alpha_c_range`` (paper §4:
+0.25-0.75 and 0.25-5), and handed to the kernel in absolute units (m, m/s).
+alpha_k = alpha_c = 1 is the linear body.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...errors import ModelError
-from . import Effect, EffectParam, ModelContext, register
+from . import Effect, ModelContext, register, search_param
 
 
 @register
@@ -22,10 +24,13 @@ class BilinearBody(Effect):
     flags = {"body": "bilinear"}
 
     def parameters(self, ctx: ModelContext, /):
-        return (EffectParam("x_bl_frac", 0.25, 0.75, 0.5, "x_max", "stiffness break point"),
-                EffectParam("v_bl_frac", 0.25, 0.75, 0.5, "v_max", "damping break point"),
-                EffectParam("alpha_k", 0.25, 5.0, 1.0, "-", "k2 / k1"),
-                EffectParam("alpha_c", 0.25, 5.0, 1.0, "-", "c2 / c1"))
+        sr = ctx.search
+        return (search_param("x_bl_frac", sr.x_bl_range_frac, 0.5, "x_max",
+                             "stiffness break point"),
+                search_param("v_bl_frac", sr.v_bl_range_frac, 0.5, "v_max",
+                             "damping break point"),
+                search_param("alpha_k", sr.alpha_k_range, 1.0, "-", "k2 / k1"),
+                search_param("alpha_c", sr.alpha_c_range, 1.0, "-", "c2 / c1"))
 
     def apply(self, params, values, ctx: ModelContext, /):
         if not (np.isfinite(ctx.x_max) and np.isfinite(ctx.v_max)):

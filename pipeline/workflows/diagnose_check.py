@@ -22,13 +22,16 @@ import shutil
 import tempfile
 import time
 import zlib
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from .. import config as cfgmod
+from .. import parallel
 from ..errors import ConfigError
 from ..model import effects as fx
+from ..stages import diagnose, ingest, peaks, represent, screen
+from ..synth.effects import strength_value
+from ..synth.session import generate
 
 NONE = "none"
 DEFAULT_STRENGTHS = ("weak", "clear")
@@ -100,10 +103,25 @@ def cases(*, strengths: Sequence[str] = DEFAULT_STRENGTHS, seeds: int = 3,
 
 def run_case(case: Case, /, *, work: str | Path, config: cfgmod.Config | None = None,
              repetitions: Any = DEFAULT_REPETITIONS, keep: bool = False) -> dict[str, Any]:
-    """Generate, process and diagnose one case; return what was named."""
-    from ..synth.session import generate
-    from . import diagnose, ingest, peaks, represent, screen
+    """Generate, process and diagnose one case; return what was named.
 
+    Parameters
+    ----------
+    case : Case
+    work : path, keyword-only
+        Folder for the case's session and archive.
+    config : Config, keyword-only
+        The whole config (the stages' sections; diagnose also gets ``[identify]``).
+    repetitions : keyword-only
+        Repetitions of the generated session (see :func:`pipeline.synth.session.generate`).
+    keep : bool, keyword-only
+        Keep the case's folder (else removed after).
+
+    Raises
+    ------
+    ConfigError, ArchiveError
+        From the generator or a stage (a case never fails silently).
+    """
     cfg = config or cfgmod.Config()
     t0 = time.perf_counter()
     work = Path(work)
@@ -116,7 +134,8 @@ def run_case(case: Case, /, *, work: str | Path, config: cfgmod.Config | None = 
     peaks.run(archive, config=cfg.peaks, force=True)
     represent.run(archive, config=cfg.represent, force=True)
     t1 = time.perf_counter()
-    s = diagnose.run(archive, config=cfg.diagnose, baseline=case.baseline, force=True)
+    s = diagnose.run(archive, config=cfg.diagnose, identify=cfg.identify,
+                     baseline=case.baseline, force=True)
     named = list(s["verdict"]["effects"])
     first = named[0] if named else NONE
     evidence = [e["effect"] for e in s["verdict"].get("evidence", [])]
@@ -171,8 +190,8 @@ def check(*, strengths: Sequence[str] = DEFAULT_STRENGTHS, seeds: int = 3,
           effects: Sequence[str] | None = None,
           pairs: Sequence[tuple[str, str]] = DEFAULT_PAIRS, null: bool = True,
           config: cfgmod.Config | None = None, repetitions: Any = DEFAULT_REPETITIONS,
-          jobs: int = 1, work: str | Path | None = None,
-          progress: Any = None) -> dict[str, Any]:
+          jobs: int = 1, scheduler: Any = None, work: str | Path | None = None,
+          progress: Callable[[Mapping[str, Any]], None] | None = None) -> dict[str, Any]:
     """Run the injection-recovery matrix; return cases, confusion matrix and accuracies.
 
     Parameters
@@ -183,23 +202,31 @@ def check(*, strengths: Sequence[str] = DEFAULT_STRENGTHS, seeds: int = 3,
         Sessions per (effect, strength).
     jobs : keyword-only
         Worker processes (each case is independent).
+    scheduler : keyword-only
+        Where the cases run (:func:`pipeline.parallel.mapper`); default: a pool of
+        ``jobs`` spawned processes if ``jobs > 1``, else this process. With a
+        ``tcp://`` scheduler, ``work`` must be a folder every worker can write.
     work : keyword-only
         Folder for the generated sessions (a temporary one by default, removed after).
     progress : callable, optional
-        Called with each finished case's result.
+        Called with each case's result, in case order, once the matrix has run (a
+        progress bar on stderr shows the cases while they run).
 
     Raises
     ------
     ConfigError
-        On unknown effects, bad seeds or strengths (checked before any work).
+        On unknown effects, bad seeds or strengths (checked before any work), or an
+        unknown or unreachable scheduler.
     """
-    from ..synth.effects import strength_value
-
     for s in strengths:
         strength_value(s, effect="diagnose-check")
     cs = cases(strengths=strengths, seeds=seeds, effects=effects, pairs=pairs, null=null)
     cfg = config or cfgmod.Config()
-    if jobs > 1:  # the cases run in parallel: one process per diagnosis is enough
+    if scheduler is None and jobs > 1:
+        scheduler = "processes"
+    if scheduler not in (None, "inprocess"):
+        # the cases run in parallel: one process per diagnosis is enough (and dask's
+        # worker processes may not start a pool of their own)
         cfg = dataclasses.replace(cfg, diagnose=dataclasses.replace(cfg.diagnose, jobs=1))
     t0 = time.perf_counter()
     tmp = None
@@ -208,23 +235,12 @@ def check(*, strengths: Sequence[str] = DEFAULT_STRENGTHS, seeds: int = 3,
         work = tmp
     try:
         args = [(c, str(work), cfg, repetitions) for c in cs]
-        results = []
-        if jobs > 1:
-            import multiprocessing as mp
-
-            # spawned: numba's OpenMP threading layer must not be forked once started
-            with ProcessPoolExecutor(max_workers=jobs,
-                                     mp_context=mp.get_context("spawn")) as ex:
-                for r in ex.map(_run_one, args):
-                    results.append(r)
-                    if progress:
-                        progress(r)
-        else:
-            for a in args:
-                r = _run_one(a)
-                results.append(r)
-                if progress:
-                    progress(r)
+        with parallel.mapper(scheduler, jobs=jobs) as m:
+            ran_on = m.name
+            results = m.map(_run_one, args, label="diagnose-check")
+        if progress:
+            for r in results:
+                progress(r)
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -252,7 +268,8 @@ def check(*, strengths: Sequence[str] = DEFAULT_STRENGTHS, seeds: int = 3,
         "false_effects_total": sum(len(r["false_effects"]) for r in results),
         "settings": {"strengths": list(strengths), "seeds": seeds,
                      "repetitions": list(repetitions) if isinstance(repetitions, tuple)
-                     else repetitions, "diagnose": cfgmod.as_dict(cfg.diagnose)},
+                     else repetitions, "diagnose": cfgmod.as_dict(cfg.diagnose),
+                     "scheduler": ran_on},
         "seconds": time.perf_counter() - t0,
     }
     return out

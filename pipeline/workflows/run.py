@@ -1,42 +1,47 @@
 """The whole pipeline for one session, stage by stage (``pipeline run``).
 
-``run(session, /, *, out, ...)`` calls every stage's own ``run()`` in order::
+``run(session, /, *, out, ...)`` calls every stage's own ``run()`` in order, then the
+report::
 
     ingest -> screen -> peaks -> represent -> identify (linear, bilinear) -> validate
-           -> diagnose (linear baseline) -> floors (defaults) -> export (MCAP) -> report
+           -> diagnose (linear baseline) -> floors (defaults, then its Fig. 9 PNGs)
+           -> export (MCAP) -> report (HTML, :mod:`pipeline.reporting.html`)
 
 Output layout in ``out``::
 
     out/archive.h5       the session archive (every stage's groups)
     out/floors.h5        the floors study (its own archive, independent of the session)
+    out/floors_figures/  its Fig. 9 PNGs (:mod:`pipeline.reporting.floors`)
     out/session.mcap     the MCAP log (``export``)
     out/report/          index.html + PNG figures (``report``)
     out/.stamps/<stage>  one small JSON file per stage, rewritten each time the stage ends
-                         ran / current / not available; the Makefile's targets (see README)
+                         ran or current; the Makefile's targets (see README)
 
-The stages are found through :data:`STAGES` (name -> module and how to call it), so the
-pipeline works while the stages are still being written: a stage whose module does not
-exist is reported as ``not available`` (never claimed done), and a stage that needs it is
-``blocked``. Each stage decides itself whether it is current (same inputs, same config:
-``stages._common.skip_if_current``); this module only tells "ran" from "current" by
-looking at the stage records in ``/stages`` before and after the call.
+The steps are :data:`STAGES` (name, the function called, what it needs, how to call it),
+imported statically. Each step decides itself whether it is current (same inputs, same
+config: ``stages._common.skip_if_current``); this module only tells "ran" from "current"
+by looking at the stage records in ``/stages`` (or the written file) before and after the
+call. A step that raises a pipeline error (or an OSError) is ``failed``, with the error's
+type and message, and the steps that need it are ``not run``; any other exception is a
+bug and propagates.
 
-How each stage is called (the contract the stage modules implement)::
+How each step is called::
 
     ingest.run(session, out=archive, config=cfg.ingest, force=force)
     screen|peaks|represent|validate.run(archive, config=cfg.<stage>, force=force)
     identify.run(archive, config=cfg.identify, model="linear"|"bilinear", force=force)
-    diagnose.run(archive, config=cfg.diagnose, baseline="linear", force=force)
-    floors.run(out/floors.h5, config=cfg.floors, force=force)
+    diagnose.run(archive, config=cfg.diagnose, identify=cfg.identify,
+                 baseline="linear", force=force)
+    floors.run(out/floors.h5, config=cfg.floors, force=force), then
+        reporting.floors.figures(out/floors.h5)          (redrawn unless current)
     export.run(archive, out=out/session.mcap, config=cfg.export, force=force)
-    report.run(archive, out=out/report, config=cfg.report, floors=out/floors.h5, force=force)
+    reporting.html.run(archive, out=out/report, config=cfg.report, floors=out/floors.h5,
+                       force=force)
 """
 
 from __future__ import annotations
 
 import difflib
-import importlib
-import importlib.util
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +52,11 @@ import h5py
 from .. import config as cfgmod
 from ..errors import ConfigError, PipelineError
 from ..io import archive as arc
+from ..reporting import diagnose as diagnose_report
+from ..reporting import floors as floors_report
+from ..reporting import html
+from ..stages import (diagnose, export, floors, identify, ingest, peaks, represent, screen,
+                      validate)
 
 ARCHIVE_NAME = "archive.h5"
 FLOORS_NAME = "floors.h5"
@@ -54,8 +64,8 @@ MCAP_NAME = "session.mcap"
 REPORT_DIR = "report"
 STAMP_DIR = ".stamps"
 
-#: Statuses a stage can end with. Stamps are written for the first four.
-STATUSES = ("ran", "current", "not available", "blocked", "failed", "not run")
+#: Statuses a stage can end with. Stamps are written for the first two.
+STATUSES = ("ran", "current", "failed", "not run")
 
 
 @dataclass(frozen=True)
@@ -87,11 +97,11 @@ class StageSpec:
     ----------
     name : str
         The stage's name (``--from``/``--only`` value, stamp file name).
-    module : str
-        Dotted module path holding ``run``.
+    run : callable
+        The function called (a stage's ``run``, or a workflow step).
     requires : tuple of str
-        Stages whose results this one reads; if one of them is not available, this one is
-        blocked.
+        Stages whose results this one reads; if one of them failed (or was not run
+        because of a failure) in this run, this one is not run.
     calls : tuple of (label, Call)
         The ``run()`` calls making up the stage (identify: one per model).
     target : str
@@ -99,7 +109,7 @@ class StageSpec:
     """
 
     name: str
-    module: str
+    run: Callable[..., Any]
     requires: tuple[str, ...]
     calls: tuple[tuple[str, Call], ...]
     target: str = "archive"
@@ -118,8 +128,6 @@ def _ingest_call(ctx: Context) -> tuple[Any, dict[str, Any]]:
     files or ingest config); a current archive is left alone (ingest skips itself)."""
     force = ctx.force
     if not force and ctx.archive.exists() and h5py.is_hdf5(ctx.archive):
-        from . import ingest
-
         ih = arc.content_hash(ingest.inputs(ctx.session))
         with arc.open_read(ctx.archive) as f:
             force = not arc.stage_is_current(f, "ingest", config=cfgmod.as_dict(
@@ -127,8 +135,35 @@ def _ingest_call(ctx: Context) -> tuple[Any, dict[str, Any]]:
     return ctx.session, {"out": ctx.archive, "config": ctx.config.ingest, "force": force}
 
 
+def _diagnose_call(ctx: Context) -> tuple[Any, dict[str, Any]]:
+    return ctx.archive, {"config": ctx.config.diagnose, "identify": ctx.config.identify,
+                         "baseline": "linear", "force": ctx.force}
+
+
 def _floors_call(ctx: Context) -> tuple[Any, dict[str, Any]]:
     return ctx.floors, {"config": ctx.config.floors, "force": ctx.force}
+
+
+def run_floors(path: Path, /, *, config: cfgmod.FloorsConfig, force: bool = False
+               ) -> dict[str, Any]:
+    """The floors study into ``path`` and its Fig. 9 PNGs into ``floors_figures/`` beside it.
+
+    The figures of a current study are reused when they all exist (as ``pipeline floors``
+    does); otherwise they are drawn from the stored study.
+
+    Returns
+    -------
+    dict
+        The floors stage's summary plus ``figures`` (the PNG paths).
+
+    Raises
+    ------
+    ConfigError, ArchiveError
+        As :func:`pipeline.stages.floors.run`.
+    """
+    result = floors.run(path, config=config, force=force)
+    current = isinstance(result, Mapping) and result.get("status") == "current"
+    return {**result, "figures": floors_report.figures(path, reuse=current)}
 
 
 def _export_call(ctx: Context) -> tuple[Any, dict[str, Any]]:
@@ -142,26 +177,21 @@ def _report_call(ctx: Context) -> tuple[Any, dict[str, Any]]:
 
 
 STAGES: tuple[StageSpec, ...] = (
-    StageSpec("ingest", "pipeline.stages.ingest", (), (("ingest", _ingest_call),)),
-    StageSpec("screen", "pipeline.stages.screen", ("ingest",),
-              (("screen", _archive_call("screen")),)),
-    StageSpec("peaks", "pipeline.stages.peaks", ("screen",),
-              (("peaks", _archive_call("peaks")),)),
-    StageSpec("represent", "pipeline.stages.represent", ("peaks",),
+    StageSpec("ingest", ingest.run, (), (("ingest", _ingest_call),)),
+    StageSpec("screen", screen.run, ("ingest",), (("screen", _archive_call("screen")),)),
+    StageSpec("peaks", peaks.run, ("screen",), (("peaks", _archive_call("peaks")),)),
+    StageSpec("represent", represent.run, ("peaks",),
               (("represent", _archive_call("represent")),)),
-    StageSpec("identify", "pipeline.stages.identify", ("represent",),
+    StageSpec("identify", identify.run, ("represent",),
               (("identify linear", _archive_call("identify", model="linear")),
                ("identify bilinear", _archive_call("identify", model="bilinear")))),
-    StageSpec("validate", "pipeline.stages.validate", ("identify",),
+    StageSpec("validate", validate.run, ("identify",),
               (("validate", _archive_call("validate")),)),
-    StageSpec("diagnose", "pipeline.stages.diagnose", ("identify",),
-              (("diagnose linear", _archive_call("diagnose", baseline="linear")),)),
-    StageSpec("floors", "pipeline.stages.floors", (), (("floors", _floors_call),),
-              target="floors"),
-    StageSpec("export", "pipeline.stages.export", ("ingest",),
-              (("export", _export_call),), target="mcap"),
-    StageSpec("report", "pipeline.stages.report", ("ingest",),
-              (("report", _report_call),), target="report"),
+    StageSpec("diagnose", diagnose.run, ("identify",),
+              (("diagnose linear", _diagnose_call),)),
+    StageSpec("floors", run_floors, (), (("floors", _floors_call),), target="floors"),
+    StageSpec("export", export.run, ("ingest",), (("export", _export_call),), target="mcap"),
+    StageSpec("report", html.run, ("ingest",), (("report", _report_call),), target="report"),
 )
 
 STAGE_NAMES = tuple(s.name for s in STAGES)
@@ -181,11 +211,6 @@ def spec(name: str, /) -> StageSpec:
     close = difflib.get_close_matches(name, STAGE_NAMES, n=1)
     hint = f" (did you mean {close[0]!r}?)" if close else f" (stages: {', '.join(STAGE_NAMES)})"
     raise ConfigError(f"unknown stage {name!r}{hint}", field="stage")
-
-
-def available(name: str, /) -> bool:
-    """True if the stage's module exists (it may still fail to import: that is 'failed')."""
-    return importlib.util.find_spec(spec(name).module) is not None
 
 
 def select(*, from_stage: str | None = None, to_stage: str | None = None,
@@ -241,10 +266,7 @@ def _write_stamp(ctx: Context, name: str, status: str, detail: Mapping[str, Any]
 def _call_stage(ctx: Context, s: StageSpec) -> dict[str, Any]:
     """Run one stage's calls; return its entry of the run summary."""
     t0 = time.perf_counter()
-    module = importlib.import_module(s.module)
-    fn = getattr(module, "run", None)
-    if not callable(fn):
-        raise PipelineError(f"module {s.module} has no run() function", field=s.name)
+    fn = s.run
     target = _target_path(ctx, s)
     results: dict[str, Any] = {}
     ran = False
@@ -305,6 +327,10 @@ def run(session: str | Path, /, *, out: str | Path, config: cfgmod.Config | None
     ------
     ConfigError
         On an unknown stage name.
+    Exception
+        Whatever a stage raises that is neither a
+        :class:`~pipeline.errors.PipelineError` nor an OSError (a bug; the stages that
+        ended before it keep their stamps).
     """
     selected = select(from_stage=from_stage, to_stage=to_stage, only=only)
     ctx = Context(Path(session), Path(out), config or cfgmod.Config(), force)
@@ -314,26 +340,22 @@ def run(session: str | Path, /, *, out: str | Path, config: cfgmod.Config | None
     status: dict[str, str] = {}
     entries = []
     for s in selected:
-        missing = [r for r in s.requires if not available(r)]
-        bad = [r for r in s.requires if status.get(r) in ("failed", "blocked")]
-        if not available(s.name):
-            entry = {"stage": s.name, "status": "not available",
-                     "reason": f"module {s.module} does not exist yet"}
-        elif missing:
-            entry = {"stage": s.name, "status": "blocked",
-                     "reason": f"needs {', '.join(missing)} (not available)"}
-        elif bad:
+        bad = [r for r in s.requires if status.get(r) in ("failed", "not run")]
+        if bad:
             entry = {"stage": s.name, "status": "not run",
                      "reason": f"an earlier stage did not complete: {', '.join(bad)}"}
         else:
             try:
                 entry = _call_stage(ctx, s)
-            except Exception as exc:  # noqa: BLE001 - one stage's bug must not hide the rest
-                # Recorded with its type and message; later stages that need it are "not run".
+            except (PipelineError, OSError) as exc:
+                # A stage that refuses (bad input or config, a missing earlier result, a
+                # file it cannot write) is recorded with the error's type and message, and
+                # the stages that need it are "not run"; any other exception is a bug and
+                # is raised.
                 entry = {"stage": s.name, "status": "failed",
                          "reason": f"{type(exc).__name__}: {exc}"}
-        status[s.name] = "blocked" if entry["status"] == "not run" else entry["status"]
-        if entry["status"] in ("ran", "current", "not available", "blocked"):
+        status[s.name] = entry["status"]
+        if entry["status"] in ("ran", "current"):
             _write_stamp(ctx, s.name, entry["status"],
                          {k: v for k, v in entry.items() if k in ("reason",)})
         entries.append(entry)
@@ -359,19 +381,10 @@ def _brief(summary: Any) -> str:
     return ", ".join(facts)
 
 
-def _verdict_table(summary: Any) -> str:
-    """The diagnosis verdict as the diagnose stage prints it (a one-liner as fallback)."""
-    try:
-        from .diagnose import format_verdict
-
-        return "\n".join(("    " + line) if line else "" for line in
-                         format_verdict(summary).splitlines())
-    except Exception:  # noqa: BLE001 - another summary layout: say the essentials
-        verdict = summary.get("verdict", {}) if isinstance(summary, Mapping) else {}
-        effects = verdict.get("effects") or []
-        return ("    verdict: " + (" -> ".join(map(str, effects)) if effects
-                                   else "no named effect explains the gap")
-                + f"; remaining gap {verdict.get('remaining_gap')}")
+def _verdict_table(summary: Mapping[str, Any]) -> str:
+    """The diagnosis verdict as ``pipeline diagnose`` prints it, indented."""
+    return "\n".join(("    " + line) if line else "" for line in
+                     diagnose_report.format_verdict(summary).splitlines())
 
 
 def text(result: Mapping[str, Any]) -> str:
@@ -393,16 +406,9 @@ def text(result: Mapping[str, Any]) -> str:
     if result["failed_trials"]:
         lines.append(f"  {len(result['failed_trials'])} trial(s) failed at ingest:")
         lines += [f"    {t['trial_id']}: {t['reason']}" for t in result["failed_trials"]]
-    missing = [e["stage"] for e in result["stages"] if e["status"] in ("not available",
-                                                                       "blocked")]
-    if not result["ok"]:
-        lines.append("FAILED (see the stages above)")
-    elif missing:
-        lines.append(f"ok, but incomplete: {', '.join(missing)} not available yet")
-    else:
-        lines.append("ok")
+    lines.append("ok" if result["ok"] else "FAILED (see the stages above)")
     return "\n".join(lines)
 
 
-__all__ = ["STAGES", "STAGE_NAMES", "StageSpec", "run", "select", "spec", "available",
+__all__ = ["STAGES", "STAGE_NAMES", "StageSpec", "run", "run_floors", "select", "spec",
            "failed_trials", "text"]

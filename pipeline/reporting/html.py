@@ -1,4 +1,4 @@
-"""Report stage: one self-contained HTML page about a session (``pipeline report``).
+"""The HTML report: one self-contained page about a session (``pipeline report``).
 
 ``run(archive, /, *, out, floors=None, ...)`` writes ``out/index.html`` with every figure
 embedded as a base64 PNG (the same PNGs are also written beside it, ``out/*.png``), plus
@@ -16,21 +16,25 @@ archive holds and says "not run" for every section whose stage has not run yet:
   the models), the validation errors, and Figs. 7/8 when validate stores them;
 * diagnose: the verdict, the ranking of candidate effects, measured vs baseline vs
   augmented model;
-* floors: paper Fig. 9 from the floors archive (through the floors stage's own figures);
+* floors: paper Fig. 9 from the floors archive (through :mod:`pipeline.reporting.floors`);
 * provenance: package version, git commit, command, and every stage's config and
   input hash.
 
-The report does not modify the archive; it is skipped when the archive's content, the
-floors archive and the report config are unchanged (recorded in ``report.json``).
+A section says "not run" exactly when its stage has no record in ``/stages`` (or the
+floors archive has no floors record); once a stage has run, its section is drawn by the
+owning module (:mod:`.figures`, :mod:`.validate`, :mod:`.diagnose`, :mod:`.floors`) and
+any error there is raised, never hidden. Trials are read through
+:class:`pipeline.stages._common.ArchiveView` (one tare for every consumer).
+
+The report is not a stage: it does not modify the archive and writes no record there; it
+is skipped when the archive's content, the floors archive and the report config are
+unchanged (recorded in ``out/report.json``).
 """
 
 from __future__ import annotations
 
 import base64
 import html
-import importlib
-import importlib.util
-import io
 import json
 import math
 from pathlib import Path
@@ -41,11 +45,23 @@ import numpy as np
 
 from .. import __version__
 from ..config import ReportConfig, as_dict
+from ..errors import ArchiveError
 from ..io import archive as arc
-from ._common import hash_groups
+from ..stages import diagnose as diagnose_stage
+from ..stages import export as export_stage
+from ..stages import floors as floors_stage
+from ..stages import identify as identify_stage
+from ..stages import validate as validate_stage
+from ..stages._common import ArchiveView, hash_groups
+from . import diagnose as diagnose_report
+from . import figures as paper_figures
+from . import floors as floors_report
+from . import plotting
+from . import validate as validate_report
 
 STAGE = "report"
-REPORT_FORMAT = "1"
+#: Bump when the page's layout or its figures change, so existing reports are rewritten.
+REPORT_FORMAT = "2"
 SESSION_STAGES = ("ingest", "screen", "peaks", "represent", "identify", "validate", "diagnose")
 
 
@@ -122,61 +138,46 @@ def not_run(stage: str, why: str = "") -> str:
 
 
 class Figures:
-    """Collects matplotlib figures: written as PNG beside the page and embedded in it."""
+    """Collects the report's figures: written as PNG beside the page and embedded in it.
+
+    Parameters
+    ----------
+    out : Path
+        The report folder.
+    dpi : int
+        Resolution of the PNG files.
+    """
 
     def __init__(self, out: Path, dpi: int) -> None:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        self.plt = plt
+        self.plt = plotting.pyplot()
         self.out, self.dpi = out, dpi
         self.files: list[str] = []
 
     def html(self, fig: Any, name: str, caption: str) -> str:
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=self.dpi, bbox_inches="tight")
-        self.plt.close(fig)
-        data = buf.getvalue()
-        with arc.atomic_path(self.out / f"{name}.png", suffix=".png") as tmp:
-            tmp.write_bytes(data)
+        """Save ``fig`` as ``out/<name>.png`` (atomically, closed) and embed it."""
+        path = plotting.save(fig, self.out / f"{name}.png", dpi=self.dpi)
         self.files.append(f"{name}.png")
-        return self.embed(data, caption)
+        return self.embed(path.read_bytes(), caption)
+
+    def embed_files(self, paths: list[str] | list[Path], captions: Mapping[str, str]) -> str:
+        """Embed PNG files another module wrote (those named in ``captions`` first, in
+        that order, then the others by name)."""
+        ps = sorted((Path(p) for p in paths if Path(p).suffix == ".png"),
+                    key=lambda p: (list(captions).index(p.name) if p.name in captions
+                                   else len(captions), p.name))
+        parts = []
+        for p in ps:
+            self.files.append(str(p.relative_to(self.out)) if p.is_relative_to(self.out)
+                              else str(p))
+            parts.append(self.embed(p.read_bytes(), captions.get(p.name, p.stem)))
+        return "".join(parts)
 
     @staticmethod
     def embed(data: bytes, caption: str) -> str:
+        """An HTML figure of PNG bytes (base64)."""
         b64 = base64.b64encode(data).decode()
         return (f'<figure><img src="data:image/png;base64,{b64}" alt="{esc(caption)}">'
                 f"<figcaption>{esc(caption)}</figcaption></figure>")
-
-
-def stage_figures(figs: "Figures", stage: str, draw: Callable[[Any], Any],
-                  captions: Mapping[str, str]) -> str | None:
-    """Embed the PNGs a stage's own figure function writes (None if it is unavailable).
-
-    ``draw(module)`` calls the function; the PNGs written into the report folder whose
-    names are keys of ``captions`` are embedded in that order (others after them).
-    """
-    name = f"pipeline.stages.{stage}"
-    if importlib.util.find_spec(name) is None:
-        return None
-    try:
-        res = draw(importlib.import_module(name))
-    except Exception:  # noqa: BLE001 - no results for the figure: the caller falls back
-        return None
-    if isinstance(res, Mapping):
-        res = res.get("files", [])
-    paths = [Path(p) for p in res or []]
-    paths.sort(key=lambda p: (list(captions).index(p.name) if p.name in captions else 99,
-                              p.name))
-    parts = []
-    for p in paths:
-        if p.suffix == ".png" and p.exists():
-            figs.files.append(str(p.relative_to(figs.out)) if p.is_relative_to(figs.out)
-                              else str(p))
-            parts.append(figs.embed(p.read_bytes(), captions.get(p.name, p.stem)))
-    return "".join(parts) if parts else None
 
 
 # --------------------------------------------------------------------------- archive facts
@@ -184,16 +185,9 @@ def _attrs(g: Any) -> dict[str, Any]:
     return arc.read_dict(g) if isinstance(g, h5py.Group) else {}
 
 
-def _stage_summary(stage: str, archive_path: Path, **kw: Any) -> dict[str, Any] | None:
-    """The stage module's own ``summary()``, or None if unavailable / not run."""
-    name = f"pipeline.stages.{stage}"
-    if importlib.util.find_spec(name) is None:
-        return None
-    try:
-        mod = importlib.import_module(name)
-        return mod.summary(archive_path, **kw)
-    except Exception:  # noqa: BLE001 - a missing group is "not run", said in the page
-        return None
+def _done(f: h5py.File, record: str) -> bool:
+    """True if the stage record ``record`` exists (the stage has run)."""
+    return arc.stage_record(f, record) is not None
 
 
 def _records(f: h5py.File) -> dict[str, dict[str, Any]]:
@@ -201,10 +195,10 @@ def _records(f: h5py.File) -> dict[str, dict[str, Any]]:
 
 
 def _trial_rows(f: h5py.File) -> list[dict[str, Any]]:
-    rows = []
+    rows, view = [], ArchiveView(f)
     for tid in arc.trial_ids(f, status=None):
         g = f["trials"][tid]
-        man = json.loads(g.attrs["manifest_row"])
+        man = view.manifest(tid)
         r = {"trial": tid, "test": man.get("test"), "height_m": man.get("drop_height_m"),
              "ingest": str(g.attrs["status"])}
         if g.attrs["status"] != "read":
@@ -267,10 +261,7 @@ def _section_status(records: Mapping[str, Any], floors_path: Path | None) -> str
                              v.get("completed_utc"), "version": v.get("version")})
         else:
             rows.append({"stage": st, "status": "not run"})
-    rec = None
-    if floors_path is not None and floors_path.exists() and h5py.is_hdf5(floors_path):
-        with h5py.File(floors_path, "r") as g:
-            rec = arc.stage_record(g, "floors")
+    rec = _floors_record(floors_path)
     rows.append({"stage": "floors", "status": "done" if rec else "not run",
                  "completed (UTC)": (rec or {}).get("completed_utc"),
                  "version": (rec or {}).get("version")})
@@ -329,136 +320,62 @@ def _section_screen(figs: Figures, rows: list[dict[str, Any]], config: ReportCon
     return "".join(out)
 
 
-def _pick_trial(f: h5py.File, rows: list[dict[str, Any]]) -> str | None:
-    """The identification test's representative trial, else the first with peaks."""
-    for test in ("T02",):
-        g = f.get(f"tests/{test}/represent")
-        if g is not None and g.attrs.get("representative"):
-            tid = str(g.attrs["representative"])
-            if tid in f["trials"] and "peaks" in f["trials"][tid]:
-                return tid
-    return next((r["trial"] for r in rows if r.get("F_max_poly") is not None), None)
+_FIG1_CAPTION = ("Fig. 1: one trial's sampled vertical force (tared) with the impact phases "
+                 "A (contact), B (maximum deformation), C (secondary peak), D (plate into "
+                 "tension), the fitted polynomial and the pulse model.")
+_FIG2_CAPTION = ("Fig. 2: envelope and mean of the accepted trials per drop height, aligned "
+                 "at their impact instants, with the representative trial (least squared "
+                 "error to the mean).")
 
 
 def _section_peaks(f: h5py.File, figs: Figures, rows: list[dict[str, Any]]) -> str:
     out = ["<h2>Impact phases and peak force (paper Fig. 1, Table 1)</h2>"]
-    tid = _pick_trial(f, rows)
-    if tid is None:
+    if not _done(f, "peaks"):
         return "".join(out) + not_run("peaks")
-    owned = stage_figures(figs, "figures", lambda m: [p for p in m.run(
-        f.filename, out=figs.out)["files"] if Path(p).name.startswith("fig1")],
-        {"fig1_impact_phases.png": "Fig. 1: one trial's sampled vertical force with the "
-         "impact phases A (contact), B (maximum deformation), C (secondary peak), D (plate "
-         "into tension), the fitted polynomial and the pulse model."})
-    if owned:
-        out.append(owned)
-    else:
-        out.append(_own_fig1(f, figs, tid))
+    tid = paper_figures.pick_trial(f)
+    fig = paper_figures.fig1(ArchiveView(f), tid)
+    out.append(figs.html(fig, Path(paper_figures.FIG1).stem, _FIG1_CAPTION))
     out.append("<h3>Table 1: peak impact force per drop height</h3>")
     out.append(table(table1(rows)))
     return "".join(out)
 
 
-def _own_fig1(f: h5py.File, figs: "Figures", tid: str) -> str:
-    """Fig. 1 drawn here (when the figures module is not available)."""
-    out = []
-    tr = arc.read_trial(f, tid)
-    p = _attrs(f["trials"][tid]["peaks"])
-    t_a = float(p["t_A"])
-    plt = figs.plt
-    fig, ax = plt.subplots(figsize=(8, 4))
-    t = tr.plate.time
-    sel = (t >= t_a - 0.01) & (t <= t_a + 0.04)
-    ax.plot((t[sel] - t_a) * 1e3, tr.plate["Fz"][sel], ".-", color="k", lw=1,
-            label="measured Fz (1 kHz samples)")
-    for name in "ABCD":
-        tk = p.get(f"t_{name}")
-        if tk is not None and np.isfinite(tk):
-            fk = float(np.interp(tk, t, tr.plate["Fz"]))
-            ax.plot((tk - t_a) * 1e3, fk, "o", color="tab:red")
-            ax.annotate(name, ((tk - t_a) * 1e3, fk), textcoords="offset points",
-                        xytext=(4, 6), color="tab:red")
-    if "poly_t" in p and "poly_F" in p:
-        ax.plot((np.asarray(p["poly_t"]) - t_a) * 1e3, p["poly_F"], "--", color="tab:blue",
-                label="sixth-order polynomial")
-    for key, style, lab in (("F_max_poly", ":", "F_max polynomial"),
-                            ("F_max_pulse", "-.", "F_max pulse fit")):
-        if p.get(key) is not None and np.isfinite(p[key]):
-            ax.axhline(p[key], ls=style, color="tab:blue" if key == "F_max_poly"
-                       else "tab:purple", lw=1, label=f"{lab} = {p[key]:.1f} N")
-    ax.set_xlabel("time since A (ms)")
-    ax.set_ylabel("vertical plate force (N)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    out.append(figs.html(fig, "fig1", f"Fig. 1: trial {tid}, impact phases A (contact), B "
-                         "(maximum deformation), C (secondary peak), D (plate into tension)."))
-    return "".join(out)
-
-
 def _section_represent(f: h5py.File, figs: Figures) -> str:
     out = ["<h2>Representative trials (paper Fig. 2)</h2>"]
-    tests = [t for t in sorted(f["tests"]) if "represent" in f["tests"][t]] \
-        if "tests" in f else []
-    if not tests:
+    tests = paper_figures.represented_tests(f)
+    if not _done(f, "represent") or not tests:
         return "".join(out) + not_run("represent")
-    owned = stage_figures(figs, "figures", lambda m: [p for p in m.run(
-        f.filename, out=figs.out)["files"] if Path(p).name.startswith("fig2")],
-        {"fig2_envelopes.png": "Fig. 2: envelope and mean of the accepted trials per drop "
-         "height, aligned at their impact instants, with the representative trial (least "
-         "squared error to the mean)."})
-    plt = figs.plt
-    fig, axes = plt.subplots(1, len(tests), figsize=(3.2 * len(tests) + 1, 3.2), squeeze=False)
+    out.append(figs.html(paper_figures.fig2(f, tests), Path(paper_figures.FIG2).stem,
+                         _FIG2_CAPTION))
     rows = []
-    for ax, test in zip(axes[0], tests):
+    for test in tests:
         r = _attrs(f["tests"][test]["represent"])
-        tt = np.asarray(r["t"]) * 1e3
-        ax.fill_between(tt, r["lower"], r["upper"], color="0.85", label="envelope")
-        ax.plot(tt, r["mean"], color="k", lw=1.2, label="mean")
         rep = str(r.get("representative", ""))
-        if rep and rep in f["trials"]:
-            tr = arc.read_trial(f, rep)
-            imp = float(r.get("impact_time_s", np.nan))
-            sel = ((tr.plate.time - imp) >= tt[0] / 1e3) & ((tr.plate.time - imp) <= tt[-1] / 1e3)
-            ax.plot((tr.plate.time[sel] - imp) * 1e3, tr.plate["Fz"][sel], "--",
-                    color="tab:red", lw=1, label=f"representative {rep}")
-        ax.set_title(test)
-        ax.set_xlabel("time since impact (ms)")
-        ax.grid(alpha=0.3)
         dist = r.get("distances") or {}
         rows.append({"test": test, "representative": rep, "trials averaged": len(dist),
                      "rss to mean (representative)": dist.get(rep)})
-    axes[0][0].set_ylabel("vertical plate force (N)")
-    axes[0][0].legend(fontsize=7)
-    if owned:
-        plt.close(fig)
-        out.append(owned)
-    else:
-        out.append(figs.html(fig, "fig2", "Fig. 2: envelope and mean of the accepted trials "
-                             "per drop height, aligned at their impact instants, with the "
-                             "representative trial (least squared error to the mean)."))
     out.append(table(rows))
     return "".join(out)
 
 
 def _section_identify(archive_path: Path, f: h5py.File, figs: Figures) -> str:
     out = ["<h2>Identified child model (paper §4)</h2>"]
-    models = sorted(f["identify"]) if "identify" in f else []
+    models = [m for m in (sorted(f["identify"]) if "identify" in f else [])
+              if _done(f, f"identify_{m}")]
     if not models:
         return "".join(out) + not_run("identify")
     plt = figs.plt
     for model in models:
-        s = _stage_summary("identify", archive_path, model=model) or {}
+        s = identify_stage.summary(archive_path, model=model)
         g = f["identify"][model]
         out.append(f"<h3>{esc(model)} model</h3>")
-        params = s.get("parameters") or (_attrs(g["parameters"]) if "parameters" in g else {})
         unc = s.get("uncertainty") or {}
         prow = [{"parameter": k, "value": v,
                  "repetitions mean": (unc.get(k) or {}).get("mean"),
-                 "repetitions std": (unc.get(k) or {}).get("std")} for k, v in params.items()]
-        out.append(f"<p>Identified on test {esc(s.get('test', g.attrs.get('test', '?')))}, trial "
-                   f"{esc(s.get('trial', g.attrs.get('trial', '?')))}; cost (RSS) "
-                   f"{esc(fmt(s.get('cost_n2', g.attrs.get('cost'))))} N²"
-                   + (f" over {esc(s['n_samples'])} samples" if "n_samples" in s else "")
+                 "repetitions std": (unc.get(k) or {}).get("std")}
+                for k, v in s["parameters"].items()]
+        out.append(f"<p>Identified on test {esc(s['test'])}, trial {esc(s['trial'])}; cost "
+                   f"(RSS) {esc(fmt(s['cost_n2']))} N² over {esc(s['n_samples'])} samples"
                    + (f"; {unc['n_repetitions']} repetitions give the spread"
                       if "n_repetitions" in unc else "") + ".</p>")
         out.append(table(prow))
@@ -485,32 +402,28 @@ def _section_identify(archive_path: Path, f: h5py.File, figs: Figures) -> str:
     return "".join(out)
 
 
-def _model_histories(f: h5py.File, test: str) -> dict[str, dict[str, np.ndarray]]:
-    from . import export
-
+def _model_histories(view: ArchiveView, test: str) -> dict[str, dict[str, np.ndarray]]:
+    """Simulated histories of ``test`` per identified model: stored ones (see
+    :func:`pipeline.stages.export.stored_history`), else simulated from the identified
+    parameters (models without stored parameters are left out)."""
+    f = view.f
     hist = {}
-    for model, group in export._model_sources(f):
-        h = export.stored_history(f, model_group=group, model=model, test=test)
+    for model, group in export_stage.model_sources(f):
+        h = export_stage.stored_history(f, model_group=group, model=model, test=test)
         if h is None and group.startswith("/identify/"):
-            height = _test_height(f, test)
+            height = _test_height(view, test)
             if height is not None:
-                try:
-                    h = export._simulate_identified(f, model, test, height, 1e-5)
-                except Exception:  # noqa: BLE001 - no engine yet: the figure says so
-                    h = None
+                h = export_stage.simulate_identified(view, model, test, height, 1e-5)
         if h is not None:
             hist[model] = h
     return hist
 
 
-def _test_height(f: h5py.File, test: str) -> float | None:
-    for tid in arc.trial_ids(f, status=None):
-        row = json.loads(f["trials"][tid].attrs["manifest_row"])
-        if str(row.get("test")) == test:
-            try:
-                return float(row["drop_height_m"])
-            except (KeyError, TypeError, ValueError):
-                return None
+def _test_height(view: ArchiveView, test: str) -> float | None:
+    """The drop height of the first trial of ``test`` in the manifest, m (None if none)."""
+    for tid in arc.trial_ids(view.f, status=None):
+        if view.test_of(tid) == test:
+            return view.drop_height_m(tid)
     return None
 
 
@@ -530,45 +443,40 @@ def validation_tables(s: Mapping[str, Any], /) -> str:
     return (table(rows) if rows else "") + kv_table(rest)
 
 
+_VALIDATE_CAPTIONS = {
+    "fig5_time_histories.png": "Fig. 5: measured and simulated plate force (linear and "
+    "bilinear models with the identified parameters).",
+    "fig6_peaks.png": "Fig. 6: peak forces per drop height: measured, total (plate) and child "
+    "forces of the models.",
+    "fig7_interaction.png": "Fig. 7: child force with and without the plate's dynamics "
+    "(interactive vs non-interactive model).",
+    "fig8_displacements.png": "Fig. 8: displacements of the child and plate DOFs."}
+
+
 def _section_validate(archive_path: Path, f: h5py.File, figs: Figures,
                       rows: list[dict[str, Any]]) -> str:
-    from . import export
-
     out = ["<h2>Validation on the other drop heights (paper Figs. 5-8)</h2>"]
     if "identify" not in f:
         return "".join(out) + not_run("validate", "needs identify")
-    s = _stage_summary("validate", archive_path) if "validate" in f else None
-    owned = None if s is None else stage_figures(
-        figs, "validate", lambda m: m.figures(archive_path, out_dir=figs.out), {
-            "fig5_time_histories.png": "Fig. 5: measured and simulated plate force (linear "
-            "and bilinear models with the identified parameters).",
-            "fig6_peaks.png": "Fig. 6: peak forces per drop height: measured, total (plate) "
-            "and child forces of the models.",
-            "fig7_interaction.png": "Fig. 7: child force with and without the plate's "
-            "dynamics (interactive vs non-interactive model).",
-            "fig8_displacements.png": "Fig. 8: displacements of the child and plate DOFs."})
-    if owned:
-        return "".join(out) + owned + "<h3>Validation errors (validate stage)</h3>" + \
-            validation_tables(s)
+    if _done(f, "validate"):
+        s = validate_stage.summary(archive_path)
+        paths = validate_report.figures(archive_path, out_dir=figs.out)
+        return ("".join(out) + figs.embed_files(paths, _VALIDATE_CAPTIONS)
+                + "<h3>Validation errors (validate stage)</h3>" + validation_tables(s))
     out.append(not_run("validate") + "<p>Below: the identified models simulated here on "
                "every drop height, as a preview.</p>")
-    tests = [t for t in sorted(f["tests"]) if "represent" in f["tests"][t]] \
-        if "tests" in f else []
+    view = ArchiveView(f)
+    tests = paper_figures.represented_tests(f)
+    histories = {test: _model_histories(view, test) for test in tests}
     plt = figs.plt
     shown = [t for t in ("T02", "T04") if t in tests] or tests[:2]
     if shown:
         fig, axes = plt.subplots(1, len(shown), figsize=(5 * len(shown), 3.4), squeeze=False)
         for ax, test in zip(axes[0], shown):
-            r = _attrs(f["tests"][test]["represent"])
-            rep = str(r.get("representative", ""))
-            tr = arc.read_trial(f, rep)
-            imp = float(f["trials"][rep]["screen"].attrs.get("impact_time_s",
-                                                             r.get("impact_time_s")))
-            trel = tr.plate.time - imp
-            sel = (trel >= -0.002) & (trel <= 0.025)
-            ax.plot(trel[sel] * 1e3, tr.plate["Fz"][sel] - export.tare(tr, imp), "ko-", ms=3,
-                    lw=0.8, label=f"measured {rep}")
-            for model, h in _model_histories(f, test).items():
+            rep = view.representative(test)
+            w = view.window(rep, start_s=-0.002, stop_s=0.025)
+            ax.plot(w.t * 1e3, w.force, "ko-", ms=3, lw=0.8, label=f"measured {rep}")
+            for model, h in histories[test].items():
                 ax.plot(np.asarray(h["t"]) * 1e3, h["plate_force"], label=f"{model} model")
             ax.set_title(test)
             ax.set_xlabel("time since impact (ms)")
@@ -582,7 +490,7 @@ def _section_validate(archive_path: Path, f: h5py.File, figs: Figures,
     for test in tests:
         entry: dict[str, Any] = {"test": test, "measured F_max (N)":
                                  t1.get(test, {}).get("F_max_poly_mean_N")}
-        for model, h in _model_histories(f, test).items():
+        for model, h in histories[test].items():
             entry[f"{model} plate peak (N)"] = float(np.max(h["plate_force"]))
             if "child_force" in h:
                 entry[f"{model} child peak (N)"] = float(np.max(h["child_force"]))
@@ -608,26 +516,19 @@ def _section_validate(archive_path: Path, f: h5py.File, figs: Figures,
 
 def _section_diagnose(archive_path: Path, f: h5py.File, figs: Figures) -> str:
     out = ["<h2>Sim-to-real gap diagnosis</h2>"]
-    baselines = sorted(f["diagnose"]) if "diagnose" in f else []
+    baselines = [b for b in (sorted(f["diagnose"]) if "diagnose" in f else [])
+                 if _done(f, f"diagnose_{b}")]
     if not baselines:
         return "".join(out) + not_run("diagnose")
     for b in baselines:
-        s = _stage_summary("diagnose", archive_path, baseline=b)
-        if s is None:
-            g = f["diagnose"][b]
-            s = json.loads(g.attrs["summary__json"]) if "summary__json" in g.attrs else {}
-        verdict = s.get("verdict") or {}
+        s = diagnose_stage.summary(archive_path, baseline=b)
+        verdict = s["verdict"]
         effects = verdict.get("effects") or []
         out.append(f"<h3>Against the {esc(b)} baseline</h3><p><strong>Verdict</strong>: "
                    + (esc(" then ".join(map(str, effects))) if effects else
                       "no named effect explains the gap")
                    + f"; remaining gap {esc(fmt(verdict.get('remaining_gap')))} N.</p>")
-        try:
-            from . import diagnose
-
-            out.append(f"<pre>{esc(diagnose.format_verdict(s))}</pre>")
-        except Exception:  # noqa: BLE001 - the tables below say the same
-            pass
+        out.append(f"<pre>{esc(diagnose_report.format_verdict(s))}</pre>")
         if s.get("gap"):
             out.append("<h4>Gap</h4>" + kv_table(s["gap"]))
         if s.get("ranking"):
@@ -635,27 +536,31 @@ def _section_diagnose(archive_path: Path, f: h5py.File, figs: Figures) -> str:
             out.append(table(list(s["ranking"]), columns=["effect", "status", "gap_before",
                                                           "gap_after", "shrink_pct",
                                                           "effect_params"]))
-        owned = stage_figures(figs, "diagnose", lambda m, b=b: m.write_report(
-            archive_path, figs.out, baseline=b), {
+        paths = diagnose_report.write_report(archive_path, figs.out, baseline=b)
+        out.append(figs.embed_files(paths, {
             f"diagnose_{b}_curves.png": "Measured vs baseline vs augmented model per height.",
             f"diagnose_{b}_residual_map.png": "Share of the residual energy per impact phase "
             "within each drop height.",
-            f"diagnose_{b}_ranking.png": "Held-out gap shrink per candidate effect."})
-        if owned:
-            out.append(owned)
+            f"diagnose_{b}_ranking.png": "Held-out gap shrink per candidate effect."}))
     return "".join(out)
+
+
+def _floors_record(floors_path: Path | None) -> dict[str, Any] | None:
+    """The floors stage record of the floors archive (None if absent or not run)."""
+    if floors_path is None or not floors_path.exists() or not h5py.is_hdf5(floors_path):
+        return None
+    with h5py.File(floors_path, "r") as g:
+        return arc.stage_record(g, "floors")
 
 
 def _section_floors(floors_path: Path | None, figs: Figures) -> str:
     out = ["<h2>Falls on floors (paper §5, Fig. 9)</h2>"]
-    if floors_path is None or not floors_path.exists():
-        return "".join(out) + not_run("floors")
-    try:
-        from . import floors
-        results = floors.read_results(floors_path)
-    except Exception as exc:  # noqa: BLE001 - say why, do not fail the whole report
-        return "".join(out) + not_run("floors", str(exc))
-    paths = floors.write_figures(results, figs.out / "floors")
+    if _floors_record(floors_path) is None:
+        why = "no floors archive" if floors_path is None or not floors_path.exists() else \
+            f"no floors record in {floors_path}"
+        return "".join(out) + not_run("floors", why)
+    results = floors_stage.read_results(floors_path)
+    paths = floors_report.write_figures(results, figs.out / "floors")
     main = next((p for p in paths if Path(p).name == "fig9.png"), None)
     if main:
         out.append(figs.embed(Path(main).read_bytes(), "Fig. 9: impact peak error (eq. 10) of "
@@ -687,10 +592,13 @@ def render(archive_path: str | Path, /, *, out: str | Path, floors: str | Path |
            config: ReportConfig | None = None) -> dict[str, Any]:
     """Render the report (no skip check); returns what was rendered.
 
+    Parameters and the returned keys as :func:`run` (without ``skipped``, ``input_hash``).
+
     Raises
     ------
     ArchiveError
-        If the archive is missing or invalid.
+        If the archive is missing or invalid, or a stage that has run left results that
+        its section cannot read (never shown as "not run").
     """
     config = config or ReportConfig()
     archive_path, out = Path(archive_path), Path(out)
@@ -757,7 +665,7 @@ def run(archive_path: str | Path, /, *, out: str | Path, config: ReportConfig | 
     Raises
     ------
     ArchiveError
-        If the archive is missing or invalid.
+        If the archive is missing or invalid, or a stage's results cannot be read.
     """
     config = config or ReportConfig()
     out = Path(out)
@@ -787,8 +695,6 @@ def summary(out: str | Path, /) -> dict[str, Any]:
     ArchiveError
         If the folder holds no report.
     """
-    from ..errors import ArchiveError
-
     p = Path(out) / "report.json"
     if not p.exists():
         raise ArchiveError("no report here (run `pipeline report`)", file=str(out))

@@ -14,7 +14,9 @@
    configuration; a differing input hash is reported as a note (it covers exact bytes,
    while a stage before may agree only within its tolerance).
 3. The first difference is named (stage, archive path, attribute or dataset, both values)
-   and the check fails.
+   and the check fails. A re-run that refuses with a pipeline error (its recorded config
+   or inputs are no longer accepted) is such a difference; any other exception is a bug
+   and is raised.
 
 Comparison rules. Attributes that describe the run (:func:`volatile`: completion and
 creation times, durations of the computation ``seconds``/``*_seconds``, the command line,
@@ -32,8 +34,6 @@ compared (a difference inside a JSON attribute is named by its path):
 from __future__ import annotations
 
 import dataclasses
-import importlib
-import importlib.util
 import inspect
 import json
 import math
@@ -48,8 +48,10 @@ import numpy as np
 
 from .. import __version__
 from .. import config as cfgmod
-from ..errors import ArchiveError
+from ..errors import ArchiveError, PipelineError
 from ..io import archive as arc
+from ..stages import (diagnose, floors, identify, ingest, peaks, represent, screen,
+                      validate)
 
 #: Attribute names (and JSON keys) that describe the run, not its result.
 VOLATILE = frozenset({"completed_utc", "created_utc", "seconds", "command", "scheduler",
@@ -67,6 +69,12 @@ RTOL, ATOL = 1e-9, 1e-12
 ORDER = ("ingest", "screen", "peaks", "represent", "identify", "validate", "diagnose",
          "floors")
 
+
+#: The ``run`` function of each re-derivable stage (static imports).
+RUNNERS: dict[str, Any] = {"ingest": ingest.run, "screen": screen.run, "peaks": peaks.run,
+                           "represent": represent.run, "identify": identify.run,
+                           "validate": validate.run, "diagnose": diagnose.run,
+                           "floors": floors.run}
 
 #: Order of a stage's variants where one needs another (bilinear starts from linear).
 VARIANTS = ("linear", "bilinear", "rigid")
@@ -293,14 +301,26 @@ def _strip_to_raw(path: Path) -> None:
 
 
 def _call(stage: str, derived: Path, record_cfg: str, session: Path | None) -> None:
-    mod = importlib.import_module(f"pipeline.stages.{stage}")
+    """Re-run ``stage`` on the archive ``derived`` with the config of its record."""
+    run_fn = RUNNERS[stage]
     section, extras = _section_and_extras(stage, record_cfg)
-    params = inspect.signature(mod.run).parameters
-    kwargs = {k: v for k, v in extras.items() if k in params}
+    params = inspect.signature(run_fn).parameters
+    sections = {fl.name for fl in dataclasses.fields(cfgmod.Config)}
+    kwargs: dict[str, Any] = {}
+    for k, v in extras.items():
+        if k in sections and isinstance(v, Mapping):
+            # another section's options the stage recorded (diagnose records the
+            # [identify] ones it depends on): passed as that section, the rest defaults
+            name = k if k in params else f"{k}_config"
+            if name in params:
+                cls = type(getattr(cfgmod.Config(), k))
+                kwargs[name] = cfgmod.section_from_dict(cls, v, where=f"{stage}.{k}.")
+        elif k in params:
+            kwargs[k] = v
     if stage == "ingest":
-        mod.run(session, out=derived, config=section, force=True)
+        run_fn(session, out=derived, config=section, force=True)
     else:
-        mod.run(derived, config=section, force=True, **kwargs)
+        run_fn(derived, config=section, force=True, **kwargs)
 
 
 def run(archive_path: str | Path, /, *, session: str | Path | None = None,
@@ -320,7 +340,8 @@ def run(archive_path: str | Path, /, *, session: str | Path | None = None,
     -------
     dict
         ``ok``, ``archive``, ``session`` (re-ingested from, or None), ``stages`` (one entry
-        per record: ``record``, ``status`` 'same' | 'differs' | 'not re-derivable',
+        per record: ``record``, ``status`` 'same' | 'differs' | 'not re-derived' (ingest
+        without its session folder),
         ``comparison`` 'exact' or the tolerance, ``difference``), ``first_difference``,
         ``provenance`` (stored package version, git commit, and the current ones).
 
@@ -328,6 +349,9 @@ def run(archive_path: str | Path, /, *, session: str | Path | None = None,
     ------
     ArchiveError
         If the archive is missing, invalid, or has no ingest record.
+    Exception
+        Whatever a stage raises that is not a :class:`~pipeline.errors.PipelineError` (a
+        bug, never reported as a difference).
     """
     archive_path = Path(archive_path)
     with arc.open_read(archive_path) as f:
@@ -359,13 +383,9 @@ def run(archive_path: str | Path, /, *, session: str | Path | None = None,
                                         "re-derived from the stored raw data")
                 continue
             if st != "ingest":
-                if importlib.util.find_spec(f"pipeline.stages.{st}") is None:
-                    entry.update(status="not re-derivable",
-                                 difference=f"module pipeline.stages.{st} not available")
-                    continue
                 try:
                     _call(st, derived, records[rec].get("config", ""), sess)
-                except Exception as exc:  # noqa: BLE001 - a failing re-run is a difference
+                except PipelineError as exc:  # refused with its recorded config: a difference
                     entry.update(status="differs",
                                  difference=f"re-running {rec} failed: {type(exc).__name__}: "
                                             f"{exc}")
@@ -373,7 +393,7 @@ def run(archive_path: str | Path, /, *, session: str | Path | None = None,
             entry.update(_compare_stage(archive_path, derived, rec, exact=st in EXACT))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    bad = [e for e in entries if e["status"] in ("differs", "not re-derivable")]
+    bad = [e for e in entries if e["status"] == "differs"]
     return {"ok": not bad, "archive": str(archive_path),
             "session": str(sess) if reingest else None, "stages": entries,
             "first_difference": (f"{bad[0]['record']}: {bad[0]['difference']}" if bad else None),

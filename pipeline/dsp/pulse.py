@@ -1,0 +1,201 @@
+"""The pulse-model peak-force estimate (paper §2, Fig. 2; no I/O).
+
+* **Pulse fit** (:func:`fit_pulse`, the second estimate): a Kelvin-Voigt impact pulse
+  (mass-spring-damper hitting a rigid stop, tensionless: it ends when its force returns to
+  zero; :func:`kv_pulse`) passed through the force plate's SDOF transfer function
+  ``H(s) = (2 zeta w s + w^2) / (s^2 + 2 zeta w s + w^2)`` (:func:`plate_filter`) and
+  sampled at the recorded instants (:func:`pulse_model`). Free: onset ``t0``, amplitude,
+  body frequency and damping ratio, plate frequency and damping ratio (the datasheet values
+  as a start). Fitted samples: from 3 before A to 2 ms after D. F_max is the maximum of the
+  continuous model plate force. The model neglects the plate's motion under the body,
+  gravity during the contact and any nonlinearity of the body, so on data from a nonlinear
+  body it has a shape bias (see the README for the value measured on the sample session).
+* **Uncertainty**: a 1-sigma statistical uncertainty by linear propagation of the
+  parameter covariance ``s^2 (J^T J)^-1``, with ``s`` the larger of the baseline noise and
+  the fit's residual RMS (dof-corrected). It does not contain the model-shape error; that
+  is measured as bias against known truth in the tests.
+
+Arrays are in SI units (s, N).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy import optimize, signal as sps
+
+from .peaks import PeakEstimate
+from .phases import Phases
+
+
+def kv_pulse(tau: np.ndarray, /, *, amplitude: float, freq_hz: float, zeta: float
+             ) -> np.ndarray:
+    """Force of a linear mass-spring-damper striking a rigid stop at ``tau = 0``.
+
+    ``F = amplitude * exp(-zeta w tau) [(w/wd) sin(wd tau) + 2 zeta (cos(wd tau) -
+    (zeta w / wd) sin(wd tau))]`` with ``amplitude = m v w``; zero before contact and after the
+    force first returns to zero (a tensionless contact separates there).
+
+    Parameters
+    ----------
+    tau : ndarray
+        Time since contact, s (increasing).
+    amplitude : float
+        ``m v w`` in N.
+    freq_hz : float
+        Undamped natural frequency of the body on its contact spring, Hz.
+    zeta : float
+        Damping ratio, 0 <= zeta < 1.
+    """
+    tau = np.asarray(tau, dtype=float)
+    w = 2 * np.pi * freq_hz
+    wd = w * np.sqrt(max(1.0 - zeta ** 2, 1e-12))
+    tp = np.clip(tau, 0.0, None)
+    F = amplitude * np.exp(-zeta * w * tp) * ((w / wd) * np.sin(wd * tp) + 2 * zeta * (
+        np.cos(wd * tp) - (zeta * w / wd) * np.sin(wd * tp)))
+    F = np.where(tau >= 0.0, F, 0.0)
+    # separation: first sign change after contact (the half period bounds it)
+    after = np.nonzero((tau > 0) & (F <= 0.0))[0]
+    if after.size:
+        F[after[0]:] = 0.0
+    return F
+
+
+def plate_filter(force: np.ndarray, /, *, dt: float, freq_hz: float, zeta: float
+                 ) -> np.ndarray:
+    """Force transmitted by an SDOF top plate to its load cells for a load on the top plate.
+
+    ``H(s) = (2 zeta w s + w^2) / (s^2 + 2 zeta w s + w^2)`` discretised with the bilinear
+    (Tustin) transform at step ``dt`` (s); the plate starts at rest.
+    """
+    w = 2 * np.pi * freq_hz
+    b1, b0, a1, a0 = 2 * zeta * w, w ** 2, 2 * zeta * w, w ** 2
+    K = 2.0 / dt  # s -> K (1 - 1/z) / (1 + 1/z)
+    b = [b1 * K + b0, 2 * b0, b0 - b1 * K]
+    a = [K * K + a1 * K + a0, 2 * a0 - 2 * K * K, K * K - a1 * K + a0]
+    return sps.lfilter(b, a, force)
+
+
+def pulse_model(t: np.ndarray, /, *, t0: float, amplitude: float, freq_hz: float,
+                zeta: float, plate_hz: float, plate_zeta: float, h: float = 1e-5
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Plate force of the pulse model at instants ``t`` (s).
+
+    Returns the model at ``t`` and the fine-grid time and plate force (step ``h``, s) from
+    contact to ``max(t)``.
+    """
+    t = np.asarray(t, dtype=float)
+    span = max(float(np.max(t)) - t0, 10 * h)
+    tf = np.arange(0.0, span + 2 * h, h)
+    fp = plate_filter(kv_pulse(tf, amplitude=amplitude, freq_hz=freq_hz, zeta=zeta), dt=h,
+                      freq_hz=plate_hz, zeta=plate_zeta)
+    out = np.interp(t - t0, tf, fp, left=0.0, right=fp[-1])
+    return out, tf + t0, fp
+
+
+def fit_pulse(time: np.ndarray, force: np.ndarray, /, *, phases: Phases, level: float,
+              noise_sigma: float, plate_hz: float, plate_zeta: float, pre_samples: int = 3,
+              post_s: float = 0.002, fit_plate: bool = True, fit_plate_zeta: bool = True,
+              h: float = 1e-5) -> PeakEstimate:
+    """Second peak estimate: fit the pulse model (see the module docstring) to the samples.
+
+    Parameters
+    ----------
+    time, force : ndarray
+        Samples (s, N).
+    phases : Phases
+        The fit uses samples from ``iA - pre_samples`` to ``tD + post_s``.
+    level, noise_sigma : float
+        Baseline level and noise, N.
+    plate_hz, plate_zeta : float
+        Plate natural frequency (Hz) and damping ratio: start values of the fit when
+        ``fit_plate`` / ``fit_plate_zeta``, fixed values otherwise.
+    post_s : float
+        Signal after D included, s (the plate's ringing constrains its frequency, but the
+        longer it is the more the fit weighs the ringing against the pulse).
+    h : float
+        Fine time step of the model, s.
+
+    Returns
+    -------
+    PeakEstimate
+        ``params`` holds the fitted ``t0, amplitude, freq_hz, zeta, plate_hz, plate_zeta``
+        and the standard errors of the free ones (``*_se``). NaN value with
+        ``params['reason']`` if there is no D.
+    """
+    t = np.asarray(time, dtype=float)
+    y = np.asarray(force, dtype=float) - level
+    empty = np.array([])
+    if phases.iD < 0 or not np.isfinite(phases.tD):
+        return PeakEstimate(float("nan"), float("nan"), float("nan"), empty, empty, empty,
+                            empty, float("nan"), {"reason": "no point D"})
+    dt = float(np.median(np.diff(t)))
+    i0 = max(phases.iA - pre_samples, 0)
+    i1 = min(int(np.searchsorted(t, phases.tD + post_s)) + 1, t.size)
+    tt, yy = t[i0:i1], y[i0:i1]
+    T = max(phases.tD - t[phases.iA], 2 * dt)
+    names = ["t0", "amplitude", "freq_hz", "zeta"] + ["plate_hz"] * fit_plate \
+        + ["plate_zeta"] * fit_plate_zeta
+    fixed = {"plate_hz": plate_hz, "plate_zeta": plate_zeta}
+
+    def unpack(x: np.ndarray) -> dict[str, float]:
+        d = dict(fixed)
+        d.update(zip(names, x))
+        return d
+
+    def model(x: np.ndarray) -> np.ndarray:
+        return pulse_model(tt, h=h, **unpack(x))[0]
+
+    # the onset lies between the last in-band sample (minus one, for a slow edge) and the
+    # first sample above the band
+    bounds = {"t0": (t[phases.iA] - dt, t[min(phases.iA + 1, t.size - 1)]),
+              "amplitude": (0.0, 10 * max(phases.FB, 1e-9)),
+              "freq_hz": (1.0 / (8 * T), 4.0 / T), "zeta": (0.0, 0.95),
+              "plate_hz": (0.5 * plate_hz, 1.5 * plate_hz), "plate_zeta": (0.0, 0.2)}
+    lo_a = np.array([bounds[n][0] for n in names])
+    hi_a = np.array([bounds[n][1] for n in names])
+    scale = np.array([{"t0": dt, "amplitude": max(phases.FB, 1.0), "freq_hz": 1.0 / T,
+                       "zeta": 0.1, "plate_hz": plate_hz, "plate_zeta": 0.01}[n]
+                      for n in names])
+    best = None
+    # a few starts: the cost has local minima in (t0, frequency)
+    for f0 in (1.0 / (2 * T), 1.0 / (3 * T)):
+        for s0 in (0.25, 0.75):
+            start = {"t0": t[phases.iA] + s0 * dt, "amplitude": phases.FB, "freq_hz": f0,
+                     "zeta": 0.3, "plate_hz": plate_hz, "plate_zeta": max(plate_zeta, 1e-3)}
+            x0 = np.clip([start[n] for n in names], lo_a + 1e-9 * scale, hi_a - 1e-9 * scale)
+            res = optimize.least_squares(lambda x: model(x) - yy, x0, bounds=(lo_a, hi_a),
+                                         x_scale=scale, diff_step=1e-6)
+            if best is None or res.cost < best.cost:
+                best = res
+    x = best.x
+    n, k = yy.size, x.size
+    rms = float(np.sqrt(2 * best.cost / (n - k))) if n > k else float("nan")
+    s = max(noise_sigma, rms) if np.isfinite(rms) else noise_sigma
+    J = best.jac
+    cov = s ** 2 * np.linalg.pinv(J.T @ J)
+
+    def peak_of(xv: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
+        _, tf, fp = pulse_model(np.array([tt[-1]]), h=h, **unpack(xv))
+        j = int(np.argmax(fp))
+        return float(fp[j]), float(tf[j]), tf, fp
+
+    value, tpk, tf, fp = peak_of(x)
+    grad = np.zeros(k)
+    for j in range(k):
+        step = 1e-3 * scale[j]
+        xp, xm = x.copy(), x.copy()
+        xp[j] += step
+        xm[j] -= step
+        grad[j] = (peak_of(xp)[0] - peak_of(xm)[0]) / (2 * step)
+    sigma = float(np.sqrt(max(grad @ cov @ grad, 0.0)))
+    se = np.sqrt(np.clip(np.diag(cov), 0, None))
+    params: dict[str, Any] = {k_: float(v) for k_, v in unpack(x).items()}
+    params.update({f"{nm}_se": float(v) for nm, v in zip(names, se)})
+    params["free"] = list(names)
+    params["n_fitted"] = int(n)
+    params["child_peak"] = float(np.max(kv_pulse(tf - x[0], amplitude=x[1], freq_hz=x[2],
+                                                 zeta=x[3])))
+    keep = tf <= phases.tD + post_s
+    return PeakEstimate(value, tpk, sigma, tt, yy, tf[keep], fp[keep], rms, params)

@@ -1,0 +1,98 @@
+"""Eq. 7 on the batched kernel: the residual sum of squares of one measured trial.
+
+The measured samples arrive already tared (the archive view subtracts the one tare that
+screen defined); the cost only simulates and compares.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from .space import ParameterSpace
+
+
+@dataclass(frozen=True)
+class KernelCost:
+    """Eq. 7 on the batched kernel for one measured trial (picklable: runs on workers).
+
+    Parameters
+    ----------
+    body : str
+        'linear' or 'bilinear'.
+    surface : dict
+        The plate's ``surface_mass`` (kg), ``surface_stiffness`` (N/m), ``surface_damping``
+        (N*s/m).
+    impact_velocity : float
+        sqrt(2 g h) in m/s.
+    dt : float
+        Kernel time step in s.
+    coupling : str
+        'staggered' or 'monolithic'.
+    sample_times : ndarray
+        Measured sample instants relative to first contact, in s.
+    measured : ndarray
+        Tared measured plate force at those instants, in N.
+    offset : float
+        Shift of the impact instant in s (model time = sample_times + offset).
+    g : float
+        Gravitational acceleration in m/s^2.
+    """
+
+    body: str
+    surface: Mapping[str, float]
+    impact_velocity: float
+    dt: float
+    coupling: str
+    sample_times: np.ndarray
+    measured: np.ndarray
+    offset: float
+    g: float
+
+    def with_offset(self, offset: float, /) -> "KernelCost":
+        """The same cost with the impact instant shifted by ``offset`` s."""
+        return dataclasses.replace(self, offset=float(offset))
+
+    def __call__(self, params: Mapping[str, np.ndarray], /) -> np.ndarray:
+        """The RSS (N^2) of each parameter set, shape (n_sets,)."""
+        return self.batch(params).rss
+
+    def samples(self, params: Mapping[str, np.ndarray], /) -> np.ndarray:
+        """The model's plate force at the sample instants, shape (n_sets, n_samples), N."""
+        return self.batch(params, return_samples=True).samples
+
+    def batch(self, params: Mapping[str, np.ndarray], /, *, return_samples: bool = False
+              ) -> Any:
+        """The kernel's :class:`~pipeline.model.kernel.BatchResult` for ``params``.
+
+        (The kernel holds its own lock: threads of one process never enter it at once.)
+        """
+        from .. import kernel
+
+        st = np.asarray(self.sample_times, dtype=float) + self.offset
+        n = int(np.broadcast(*[np.asarray(v) for v in params.values()]).shape[0]) \
+            if params else 1
+        p = {k: np.broadcast_to(np.asarray(v, dtype=float), (n,)) for k, v in params.items()}
+        p["impact_velocity"] = np.full(n, self.impact_velocity)
+        for k, v in self.surface.items():
+            p[k] = np.full(n, float(v))
+        return kernel.simulate_batch(p, body=self.body, surface="plate",
+                                     coupling=self.coupling, dt=self.dt,
+                                     duration=float(st.max()) + 3 * self.dt,
+                                     sample_times=st, measured=self.measured,
+                                     return_samples=return_samples, g=self.g)
+
+
+def scalar_cost(cost: KernelCost, space: ParameterSpace, /, *,
+                with_offset: bool) -> Callable[[np.ndarray], float]:
+    """``f(x) -> float`` for the local refinement (x = body coordinates [+ offset, s])."""
+    nd = len(space.names)
+
+    def f(x: np.ndarray) -> float:
+        c = cost.with_offset(float(x[nd])) if with_offset else cost
+        return float(c(space.to_kernel(np.asarray(x[:nd])[None, :]))[0])
+
+    return f

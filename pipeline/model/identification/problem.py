@@ -1,0 +1,442 @@
+"""The identification problem of paper §4 and its solution: pure numerics, no archive.
+
+* **Linear child**: exhaustive grid over mass (fractions of the dummy mass), natural
+  frequency and damping ratio on the batched kernel (default 1 %, 1 Hz, 1 %: 76 x 196 x 70
+  = 1,042,720 simulations), then a bounded Nelder-Mead refinement from the grid optimum.
+* **Bilinear child**: the paper's seven parameters. x_bl and v_bl are searched as
+  fractions of ``x_max`` and ``v_max``: the largest |relative displacement| (m) and
+  |relative velocity| (m/s) between the child and plate DOFs while in contact, simulated
+  with the *identified linear model* at the identification test. Global search:
+  ``bilinear_restarts`` independent differential-evolution runs (the first seeded with the
+  linear optimum nested in the bilinear space, alpha_k = alpha_c = 1), each polished by
+  Nelder-Mead; the spread of the restarts is the evidence of globality.
+* **Impact-time shift**: the refinement with a fitted shift ``tau`` (model time
+  ``t_k - t_imp + tau``, bounded by ``time_offset_bound_s``) always runs too; its result is
+  reported under ``offset_study`` and used when ``fit_time_offset``.
+* **Repetitions**: the same identification on every accepted repetition on a coarser grid
+  (linear) or a small seeded population (bilinear), each refined locally: their spread and
+  correlations are the uncertainty. A local (Hessian) covariance is stored beside it.
+
+Every unit of work (grid chunk, restart, polish, repetition) is a picklable callable run
+through the mapper, so any scheduler gives the same result.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from ...config import IdentifyConfig
+from ...errors import ModelError
+from .cost import KernelCost, scalar_cost
+from .search import (Mapper, PopulationRun, RefineResult, grid_search, local_map,
+                     population_search, refine)
+from .space import ParameterSpace, at_bounds, grid_axis, space_of
+from .uncertainty import local_curvature, spread
+
+MODELS = ("linear", "bilinear")
+#: Relative convergence tolerance of the differential-evolution restarts.
+DE_TOL = 1e-8
+#: Simulated time after first contact for the fitted curves and x_max/v_max, s.
+SIM_DURATION_S = 0.03
+#: Spacing of the stored dense fitted curve, s.
+CURVE_STEP_S = 1e-4
+
+
+@dataclass(frozen=True)
+class MeasuredTrial:
+    """The measured samples of one trial entering eq. 7.
+
+    Attributes
+    ----------
+    trial_id : str
+    impact_time : float
+        Screen's impact instant on the recording's clock, s.
+    drop_height : float
+        m.
+    sample_times : ndarray
+        Sample instants after the impact, relative to it, s.
+    measured : ndarray
+        Tared plate force at those instants, N.
+    tare : float
+        The subtracted tare level, N.
+    noise_sd : float
+        Standard deviation of the tare stretch, N (NaN if too short).
+    """
+
+    trial_id: str
+    impact_time: float
+    drop_height: float
+    sample_times: np.ndarray
+    measured: np.ndarray
+    tare: float
+    noise_sd: float
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Everything one identification needs.
+
+    Attributes
+    ----------
+    test : str
+        The identification test.
+    representative : MeasuredTrial
+    repetitions : tuple of MeasuredTrial
+        Every accepted trial of the test (empty if repetitions are off).
+    dummy_mass : float
+        kg.
+    surface : mapping
+        The plate's kernel ``surface_*`` parameters (SI).
+    linear : mapping or None
+        The stored linear result (bilinear only: ``x_max``, ``v_max``, ``parameters``).
+    """
+
+    test: str
+    representative: MeasuredTrial
+    repetitions: tuple[MeasuredTrial, ...]
+    dummy_mass: float
+    surface: Mapping[str, float]
+    linear: Mapping[str, Any] | None
+
+
+# --------------------------------------------------------------------------- building blocks
+def cost_for(trial: MeasuredTrial, /, *, body: str, surface: Mapping[str, float],
+             config: IdentifyConfig) -> KernelCost:
+    """Eq. 7 of ``trial`` for ``body`` on the plate, with the impact velocity sqrt(2 g h)."""
+    v = math.sqrt(2.0 * config.g * trial.drop_height)
+    return KernelCost(body, dict(surface), v, config.dt, config.coupling,
+                      np.asarray(trial.sample_times), np.asarray(trial.measured), 0.0,
+                      config.g)
+
+
+def linear_axes(config: IdentifyConfig, /, *, coarse: bool) -> tuple[np.ndarray, ...]:
+    """The linear grid's axes: the fine grid, or the repetitions' coarse one."""
+    ms, fs, zs = ((config.rep_mass_step_frac, config.rep_freq_step_hz, config.rep_zeta_step)
+                  if coarse else (config.mass_step_frac, config.freq_step_hz,
+                                  config.zeta_step))
+    return (grid_axis(*config.mass_range_frac, ms), grid_axis(*config.freq_range_hz, fs),
+            grid_axis(*config.zeta_range, zs))
+
+
+def refine_both(space: ParameterSpace, x0: np.ndarray, cost: KernelCost, /, *,
+                config: IdentifyConfig) -> tuple[RefineResult, RefineResult]:
+    """Refinement without and with a fitted impact-time shift (bounded by the config)."""
+    plain = refine(space, x0, scalar_cost(cost, space, with_offset=False))
+    b = config.time_offset_bound_s
+    shifted = refine(space, plain.x, scalar_cost(cost, space, with_offset=True),
+                     extra_bounds=[(-b, b)], extra_x0=[0.0])
+    return plain, shifted
+
+
+@dataclass(frozen=True)
+class LinearRepetition:
+    """Coarse grid + refinement of one repetition (a unit of work)."""
+
+    trial: MeasuredTrial
+    surface: Mapping[str, float]
+    dummy_mass: float
+    config: IdentifyConfig
+
+    def __call__(self) -> dict[str, Any]:
+        c = self.config
+        space = space_of(c, "linear", dummy_mass=self.dummy_mass)
+        cost = cost_for(self.trial, body="linear", surface=self.surface, config=c)
+        g = grid_search(space, linear_axes(c, coarse=True), cost, chunk=c.chunk_size)
+        r = refine(space, g.best_x, scalar_cost(cost, space, with_offset=False))
+        return {"trial": self.trial.trial_id, "x": r.x, "cost": r.cost,
+                "grid_cost": g.best_cost}
+
+
+@dataclass(frozen=True)
+class BilinearRepetition:
+    """Small seeded population + refinement of one repetition (a unit of work)."""
+
+    trial: MeasuredTrial
+    surface: Mapping[str, float]
+    space: ParameterSpace
+    start: tuple[float, ...]
+    config: IdentifyConfig
+    seed: int
+
+    def __call__(self) -> dict[str, Any]:
+        c = self.config
+        cost = cost_for(self.trial, body="bilinear", surface=self.surface, config=c)
+        runs = population_search(self.space, cost, seeds=[self.seed],
+                                 popsize=c.rep_bilinear_popsize,
+                                 maxiter=c.rep_bilinear_maxiter, tol=DE_TOL,
+                                 init_points=[self.start])
+        r = refine(self.space, runs[0]["x"], scalar_cost(cost, self.space, with_offset=False))
+        return {"trial": self.trial.trial_id, "x": r.x, "cost": r.cost,
+                "population_cost": runs[0]["cost"]}
+
+
+@dataclass(frozen=True)
+class Polish:
+    """Nelder-Mead from one start (a unit of work)."""
+
+    space: ParameterSpace
+    cost: KernelCost
+    start: tuple[float, ...]
+
+    def __call__(self) -> RefineResult:
+        return refine(self.space, np.asarray(self.start),
+                      scalar_cost(self.cost, self.space, with_offset=False))
+
+
+def call(task: Any) -> Any:
+    """Run a unit of work (module-level, so that it pickles)."""
+    return task()
+
+
+def make_body(model: str, si: Mapping[str, float], /) -> Any:
+    """A :mod:`pipeline.model.bodies` object from SI kernel parameters."""
+    from .. import bodies
+
+    if model == "linear":
+        return bodies.LinearBody(si["mass"], si["stiffness"], si["damping"])
+    return bodies.BilinearBody(si["mass"], si["stiffness"], si["damping"], si["x_bl"],
+                               si["v_bl"], si["alpha_k"], si["alpha_c"])
+
+
+def make_plate(surface: Mapping[str, float], /) -> Any:
+    """The SDOF plate of :mod:`pipeline.model.surfaces` from its ``surface_*`` values."""
+    from .. import surfaces
+
+    return surfaces.SDOFSurface(surface["surface_mass"], surface["surface_stiffness"],
+                                surface["surface_damping"])
+
+
+def relative_maxima(body: Any, surface: Any, /, *, impact_velocity: float, dt: float,
+                    coupling: str, duration: float, g: float) -> tuple[float, float, Any]:
+    """x_max (m) and v_max (m/s): peak |x_child - x_plate| and |v_child - v_plate| in contact.
+
+    Simulated with the single-path engine; these define the bilinear break-point ranges.
+
+    Returns
+    -------
+    x_max, v_max : float
+    result : pipeline.model.simulate.SimulationResult
+
+    Raises
+    ------
+    ModelError
+        If the model never touches the plate.
+    """
+    from ..simulate import simulate
+
+    res = simulate(body, surface, impact_velocity=impact_velocity, dt=dt,
+                   duration=duration, coupling=coupling, g=g)
+    contact = np.asarray(res.contact, dtype=bool)
+    rel_x = np.abs(np.asarray(res.x_child) - np.asarray(res.x_surface))[contact]
+    rel_v = np.abs(np.asarray(res.v_child) - np.asarray(res.v_surface))[contact]
+    if rel_x.size == 0:
+        raise ModelError("linear model never in contact: cannot define x_max, v_max")
+    return float(rel_x.max()), float(rel_v.max()), res
+
+
+def fitted_curve(model: str, si: Mapping[str, float], surface: Mapping[str, float], /, *,
+                 impact_velocity: float, dt: float, coupling: str, duration: float,
+                 sample_times: np.ndarray, g: float,
+                 step: float = CURVE_STEP_S) -> dict[str, np.ndarray]:
+    """Single-path simulation of the fitted model: dense curve and values at the samples.
+
+    Parameters
+    ----------
+    model : {'linear', 'bilinear'}
+    si : mapping
+        SI body parameters (``mass`` kg, ``stiffness`` N/m, ``damping`` N*s/m, ...).
+    surface : mapping
+        The plate's ``surface_*`` parameters.
+    impact_velocity : float
+        m/s.
+    dt, duration : float
+        Time step and simulated time after first contact, s.
+    coupling : str
+    sample_times : ndarray
+        Instants after first contact where the plate force is interpolated, s.
+    g : float
+        m/s^2.
+    step : float
+        Spacing of the returned dense curve, s.
+
+    Returns
+    -------
+    dict
+        ``t`` (s), ``plate_force``, ``child_force`` (N, every ``step``), ``at_samples`` (N).
+    """
+    from ..simulate import simulate
+
+    res = simulate(make_body(model, si), make_plate(surface), impact_velocity=impact_velocity,
+                   dt=dt, duration=duration, coupling=coupling, g=g)
+    t = np.asarray(res.t)
+    pf = np.asarray(res.plate_force)
+    stride = max(1, int(round(step / dt)))
+    return {"t": t[::stride], "plate_force": pf[::stride],
+            "child_force": np.asarray(res.child_force)[::stride],
+            "at_samples": np.interp(sample_times, t, pf)}
+
+
+# --------------------------------------------------------------------------- the solution
+def identify_problem(problem: Problem, /, *, config: IdentifyConfig, model: str,
+                     mapper: Mapper = local_map) -> dict[str, Any]:
+    """Run the identification of ``model`` on a problem; return the result dict.
+
+    Parameters
+    ----------
+    problem : Problem
+    config : IdentifyConfig, keyword-only
+    model : {'linear', 'bilinear'}, keyword-only
+    mapper : keyword-only
+        Runs the units of work (:func:`local_map` or a :class:`pipeline.parallel.Mapper`);
+        the result does not depend on it.
+
+    Returns
+    -------
+    dict
+        What the identify stage stores under ``/identify/<model>`` (see
+        ``schemas/identify_validate.schema.json``).
+
+    Raises
+    ------
+    ModelError
+        For an unknown model, invalid ranges, or a bilinear problem without the linear
+        result.
+    """
+    if model not in MODELS:
+        raise ModelError(f"unknown model {model!r}: expected 'linear' or 'bilinear'",
+                         field="model")
+    t0 = _time.perf_counter()
+    rep = problem.representative
+    c = config
+    out: dict[str, Any] = {"model": model, "test": problem.test,
+                           "trial": rep.trial_id, "impact_time_s": rep.impact_time,
+                           "drop_height_m": rep.drop_height,
+                           "impact_velocity": math.sqrt(2 * c.g * rep.drop_height),
+                           "dummy_mass_kg": problem.dummy_mass, "dt": c.dt,
+                           "coupling": c.coupling, "window_s": c.window_s,
+                           "n_samples": int(len(rep.sample_times)), "tare_n": rep.tare}
+    cost = cost_for(rep, body=model, surface=problem.surface, config=c)
+    if model == "linear":
+        space = space_of(c, "linear", dummy_mass=problem.dummy_mass)
+        axes = linear_axes(c, coarse=False)
+        g = grid_search(space, axes, cost, chunk=c.chunk_size, mapper=mapper)
+        out["grid"] = {"best_x": g.best_x, "best_cost": g.best_cost,
+                       "n_evaluations": g.n_evaluations,
+                       "seconds": _time.perf_counter() - t0,
+                       "shape": [len(a) for a in axes],
+                       "steps": [c.mass_step_frac, c.freq_step_hz, c.zeta_step],
+                       **{f"axis_{n}": a for n, a in zip(space.names, axes)},
+                       **{f"profile_{n}": p for n, p in zip(space.names, g.profiles())}}
+        x_start = g.best_x
+    else:
+        lin = problem.linear
+        if lin is None:
+            raise ModelError("bilinear identification needs the linear result",
+                             field="identify/linear")
+        x_max, v_max = float(lin["x_max"]), float(lin["v_max"])
+        space = space_of(c, "bilinear", dummy_mass=problem.dummy_mass, x_max=x_max,
+                         v_max=v_max)
+        lp = lin["parameters"]
+        nested = (lp["mass_frac"], lp["freq_hz"], lp["zeta"], 0.5, 0.5, 1.0, 1.0)
+        seeds = [c.seed + i for i in range(c.bilinear_restarts)]
+        tasks = [PopulationRun(space, cost, s, c.bilinear_popsize, c.bilinear_maxiter,
+                               DE_TOL, (tuple(float(v) for v in nested),) if i == 0
+                               else ()) for i, s in enumerate(seeds)]
+        runs = mapper(call, tasks)
+        # Polish every restart locally too: agreement of the *refined* optima is the
+        # evidence of globality (raw DE costs also reflect how far each run converged).
+        polished = mapper(call, [Polish(space, cost, tuple(map(float, r["x"])))
+                                 for r in runs])
+        for r, pr in zip(runs, polished):
+            r["x_raw"], r["cost_raw"] = r["x"], r["cost"]
+            r["x"], r["cost"] = pr.x, pr.cost
+        best = min(range(len(runs)), key=lambda i: (runs[i]["cost"], i))
+        xs = np.array([r["x"] for r in runs])
+        costs = np.array([r["cost"] for r in runs])
+        scaled = (xs - space.lower) / (space.upper - space.lower)
+        out["global"] = {
+            "restarts": [{"seed": r["seed"], "cost": r["cost"], "cost_de": r["cost_raw"],
+                          "x": dict(zip(space.names, map(float, r["x"]))),
+                          "x_de": dict(zip(space.names, map(float, r["x_raw"]))),
+                          "n_evaluations": r["n_evaluations"],
+                          "n_generations": r["n_generations"], "converged": r["converged"],
+                          "seeded_with_linear": i == 0} for i, r in enumerate(runs)],
+            "best_restart": int(best),
+            "cost_spread_rel": float((costs.max() - costs.min()) / costs.min())
+            if costs.min() > 0 else float("nan"),
+            "max_param_spread_scaled": float(np.max(scaled.max(0) - scaled.min(0))),
+            "n_evaluations": int(sum(r["n_evaluations"] for r in runs)),
+            "seconds": _time.perf_counter() - t0}
+        out["x_max"], out["v_max"] = x_max, v_max
+        x_start = runs[best]["x"]
+    plain, shifted = refine_both(space, x_start, cost, config=c)
+    chosen = shifted if c.fit_time_offset else plain
+    out["parameters"] = space.as_dict(chosen.x)
+    out["cost"] = chosen.cost
+    out["time_offset_s"] = chosen.offset if c.fit_time_offset else 0.0
+    out["time_offset_fitted"] = bool(c.fit_time_offset)
+    # Evidence for model adequacy: residual per sample against the pre-impact noise, and
+    # parameters (or the fitted shift) pinned at a search bound.
+    out["rms_residual_n"] = math.sqrt(chosen.cost / max(len(rep.sample_times), 1))
+    out["noise_sd_n"] = rep.noise_sd
+    out["at_bounds"] = at_bounds(space, chosen.x)
+    out["offset_at_bound"] = bool(abs(shifted.offset) > 0.995 * c.time_offset_bound_s)
+    out["refine"] = {"n_evaluations": plain.n_evaluations, "success": plain.success,
+                     "start_cost": float(cost(space.to_kernel(x_start[None, :]))[0])}
+    out["offset_study"] = {
+        "offset_s": shifted.offset, "cost_with_offset": shifted.cost,
+        "cost_without_offset": plain.cost,
+        "cost_reduction_pct": 100.0 * (plain.cost - shifted.cost) / plain.cost
+        if plain.cost > 0 else 0.0,
+        "parameters_with_offset": dict(zip(space.names, map(float, shifted.x))),
+        "parameters_without_offset": dict(zip(space.names, map(float, plain.x)))}
+    si = space.to_kernel(chosen.x[None, :])
+    si = {k: float(v[0]) for k, v in si.items()}
+    st = np.asarray(rep.sample_times) + out["time_offset_s"]
+    curve = fitted_curve(model, si, problem.surface, impact_velocity=out["impact_velocity"],
+                         dt=c.dt, coupling=c.coupling, duration=SIM_DURATION_S,
+                         sample_times=st, g=c.g)
+    chosen_cost = cost.with_offset(out["time_offset_s"])
+    at = np.asarray(chosen_cost.samples(space.to_kernel(chosen.x[None, :]))[0])
+    out["fit"] = {"sample_times": np.asarray(rep.sample_times), "measured": rep.measured,
+                  "model": at, "residual": rep.measured - at,
+                  "curve_t": curve["t"], "curve_plate_force": curve["plate_force"],
+                  "curve_child_force": curve["child_force"],
+                  "rss_single_path": float(np.sum((rep.measured - curve["at_samples"]) ** 2))}
+    if model == "linear":
+        x_max, v_max, _ = relative_maxima(make_body("linear", si), make_plate(problem.surface),
+                                          impact_velocity=out["impact_velocity"], dt=c.dt,
+                                          coupling=c.coupling, duration=SIM_DURATION_S,
+                                          g=c.g)
+        out["x_max"], out["v_max"] = x_max, v_max
+    # Local (Hessian) covariance at the optimum: a second opinion on the uncertainty.
+    out["local"] = local_curvature(scalar_cost(cost, space, with_offset=False), chosen.x,
+                                   n_samples=len(rep.sample_times))
+    # Repetitions: spread and correlations.
+    if problem.repetitions:
+        if model == "linear":
+            tasks = [LinearRepetition(t, dict(problem.surface), problem.dummy_mass, c)
+                     for t in problem.repetitions]
+        else:
+            tasks = [BilinearRepetition(t, dict(problem.surface), space,
+                                        tuple(float(v) for v in chosen.x), c, c.seed + 1000 + i)
+                     for i, t in enumerate(problem.repetitions)]
+        reps = mapper(call, tasks)
+        xs = np.array([r["x"] for r in reps])
+        out["repetitions"] = {"trials": [r["trial"] for r in reps], "x": xs,
+                              "cost": np.array([r["cost"] for r in reps]),
+                              "method": ("coarse grid %g/%g Hz/%g then Nelder-Mead" %
+                                         (c.rep_mass_step_frac, c.rep_freq_step_hz,
+                                          c.rep_zeta_step)) if model == "linear" else
+                              ("DE popsize %d x %d gens seeded with the representative "
+                               "optimum, then Nelder-Mead" % (c.rep_bilinear_popsize,
+                                                              c.rep_bilinear_maxiter))}
+        out["uncertainty"] = spread(xs, space.names) if len(xs) else {}
+    out["names"] = list(space.names)
+    out["seconds"] = _time.perf_counter() - t0
+    return out

@@ -1,0 +1,294 @@
+"""The searches of the identification (paper §4): exhaustive grid, population, local.
+
+The search is written against an *evaluator*: a callable that takes a mapping of body
+parameter arrays (SI: ``mass`` kg, ``stiffness`` N/m, ``damping`` N*s/m and, for the
+bilinear body, ``x_bl`` m, ``v_bl`` m/s, ``alpha_k``, ``alpha_c``) broadcast to ``n`` sets
+and returns the ``n`` residual sums of squares of eq. 7 (N^2). The identification builds it
+on the batched kernel (:class:`.cost.KernelCost`); tests may build it on anything. Keeping
+the search independent of the simulator is what makes the distributed and the
+single-machine runs provably identical: both evaluate exactly the same chunks of parameter
+sets (:func:`chunk_bounds`) and reduce them in the same order.
+
+A *mapper* ``mapper(fn, items) -> list`` runs ``fn`` over ``items`` and returns the results
+in order: :func:`local_map` here, or a :class:`pipeline.parallel.Mapper` (in-process, a
+process pool or dask) from the identify stage.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from ...errors import ModelError
+from .space import ParameterSpace
+
+Evaluator = Callable[[Mapping[str, np.ndarray]], np.ndarray]
+Mapper = Callable[[Callable[[Any], Any], Sequence[Any]], list]
+
+
+def local_map(fn: Callable[[Any], Any], items: Sequence[Any], /) -> list:
+    """Run ``fn`` over ``items`` in this process, in order (the reference mapper)."""
+    return [fn(item) for item in items]
+
+
+# --------------------------------------------------------------------------- grids
+def chunk_bounds(n: int, chunk: int, /) -> list[tuple[int, int]]:
+    """Fixed ``[start, stop)`` chunks of ``range(n)``: the unit of work, local or remote."""
+    if chunk < 1:
+        raise ModelError(f"chunk size must be >= 1, got {chunk}")
+    return [(s, min(s + chunk, n)) for s in range(0, n, chunk)]
+
+
+def grid_points(axes: Sequence[np.ndarray], start: int, stop: int, /) -> np.ndarray:
+    """Rows ``start:stop`` of the C-ordered Cartesian product of ``axes``, shape (k, d)."""
+    shape = tuple(len(a) for a in axes)
+    idx = np.unravel_index(np.arange(start, stop), shape)
+    return np.column_stack([np.asarray(a, dtype=float)[i] for a, i in zip(axes, idx)])
+
+
+@dataclass(frozen=True)
+class GridChunk:
+    """One unit of grid work, picklable so it can run on a dask worker."""
+
+    axes: tuple[np.ndarray, ...]
+    start: int
+    stop: int
+    space: ParameterSpace
+    evaluate: Evaluator
+
+    def __call__(self) -> np.ndarray:
+        x = grid_points(self.axes, self.start, self.stop)
+        return np.asarray(self.evaluate(self.space.to_kernel(x)), dtype=float)
+
+
+def _run_chunk(chunk: GridChunk) -> np.ndarray:
+    return chunk()
+
+
+@dataclass(frozen=True)
+class GridResult:
+    """Exhaustive-grid outcome: the cost cube and its minimum (first index on ties)."""
+
+    axes: tuple[np.ndarray, ...]
+    cost: np.ndarray
+    best_index: tuple[int, ...]
+    best_x: np.ndarray
+    best_cost: float
+    n_evaluations: int
+
+    def profiles(self) -> list[np.ndarray]:
+        """Per axis, the minimum cost over all other axes (profile cost curves)."""
+        out = []
+        for ax in range(self.cost.ndim):
+            others = tuple(i for i in range(self.cost.ndim) if i != ax)
+            out.append(np.nanmin(self.cost, axis=others))
+        return out
+
+
+def grid_search(space: ParameterSpace, axes: Sequence[np.ndarray], evaluate: Evaluator, /,
+                *, chunk: int, mapper: Mapper = local_map) -> GridResult:
+    """Evaluate every point of the grid ``axes`` (exhaustive search).
+
+    Parameters
+    ----------
+    space : ParameterSpace
+        Maps grid coordinates to kernel parameters.
+    axes : sequence of ndarray
+        One axis per coordinate of ``space``.
+    evaluate : Evaluator
+        Returns the cost of each parameter set (N^2).
+    chunk : int, keyword-only
+        Sets per unit of work (``[identify] chunk_size``); the same chunks are evaluated
+        whatever the mapper.
+    mapper : Mapper, keyword-only
+        How the chunks are run (:func:`local_map` or a distributed one).
+
+    Returns
+    -------
+    GridResult
+        Non-finite costs (unstable or failed sets) are treated as +inf. The minimum is the
+        first flat index of the smallest cost (``numpy.argmin``), so ties resolve the same
+        way everywhere.
+
+    Raises
+    ------
+    ModelError
+        If the number of axes does not match the space.
+    """
+    axes = tuple(np.asarray(a, dtype=float) for a in axes)
+    if len(axes) != len(space.names):
+        raise ModelError(f"{len(axes)} grid axes for {len(space.names)} parameters")
+    n = int(np.prod([len(a) for a in axes]))
+    tasks = [GridChunk(axes, s, e, space, evaluate) for s, e in chunk_bounds(n, chunk)]
+    parts = mapper(_run_chunk, tasks)
+    cost = np.concatenate([np.asarray(p, dtype=float) for p in parts])
+    if cost.shape != (n,):
+        raise ModelError(f"evaluator returned {cost.shape[0]} costs for {n} sets")
+    cost = np.where(np.isfinite(cost), cost, np.inf)
+    flat = int(np.argmin(cost))
+    idx = tuple(int(i) for i in np.unravel_index(flat, [len(a) for a in axes]))
+    best_x = np.array([a[i] for a, i in zip(axes, idx)])
+    return GridResult(axes, cost.reshape([len(a) for a in axes]), idx, best_x,
+                      float(cost[flat]), n)
+
+
+# --------------------------------------------------------------------------- local refinement
+@dataclass(frozen=True)
+class RefineResult:
+    x: np.ndarray
+    cost: float
+    n_evaluations: int
+    success: bool
+    message: str
+    offset: float = 0.0
+
+
+def refine(space: ParameterSpace, x0: np.ndarray, cost: Callable[[np.ndarray], float], /,
+           *, xatol: float = 1e-5, frtol: float = 1e-9, maxiter: int = 4000,
+           extra_bounds: Sequence[tuple[float, float]] = (),
+           extra_x0: Sequence[float] = ()) -> RefineResult:
+    """Bounded local refinement (scipy Nelder-Mead) in coordinates scaled to [0, 1].
+
+    Nelder-Mead rather than a gradient method because the bilinear model's cost has kinks
+    (the branch switches at time-step resolution) and finite-difference gradients of a
+    time-stepped cost are noisy at small steps.
+
+    Parameters
+    ----------
+    space : ParameterSpace
+        Provides the bounds of the body coordinates.
+    x0 : ndarray, shape (d,)
+        Start (typically the grid or population optimum).
+    cost : callable
+        ``cost(x) -> float`` where ``x`` holds the body coordinates followed by the extra
+        ones (e.g. a fitted time offset).
+    xatol, frtol, maxiter : keyword-only
+        Nelder-Mead tolerances: on the coordinates scaled to [0, 1] (1e-5 of a range is
+        0.002 Hz of 5-200 Hz) and on the cost *relative* to the start cost (scipy's fatol
+        is absolute; costs range from 1e-1 to 1e5 N^2 between data sets).
+    extra_bounds, extra_x0 : keyword-only
+        Bounds and start values of extra coordinates appended after the body ones.
+
+    Returns
+    -------
+    RefineResult
+        The refined coordinates (body then extra), never worse than ``x0``.
+    """
+    from scipy.optimize import minimize
+
+    lo = np.concatenate([space.lower, [b[0] for b in extra_bounds]])
+    hi = np.concatenate([space.upper, [b[1] for b in extra_bounds]])
+    start = np.concatenate([np.asarray(x0, dtype=float).ravel(), np.asarray(extra_x0, float)])
+    if start.shape != lo.shape:
+        raise ModelError(f"start has {start.shape[0]} coordinates, bounds {lo.shape[0]}")
+    span = hi - lo
+    n_eval = [0]
+
+    def scaled_cost(u: np.ndarray) -> float:
+        n_eval[0] += 1
+        val = float(cost(lo + np.clip(u, 0.0, 1.0) * span))
+        return val if np.isfinite(val) else 1e300
+
+    u0 = np.clip((start - lo) / span, 0.0, 1.0)
+    f0 = scaled_cost(u0)
+    # An initial simplex of 5 % of each range keeps the search local to the grid cell.
+    simplex = np.vstack([u0] + [np.clip(u0 + 0.05 * np.eye(len(u0))[i] *
+                                        (1 if u0[i] < 0.95 else -1), 0, 1)
+                                for i in range(len(u0))])
+    res = minimize(scaled_cost, u0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * len(u0),
+                   options={"xatol": xatol, "fatol": max(frtol * abs(f0), 1e-300),
+                            "maxiter": maxiter,
+                            "initial_simplex": simplex})
+    u, f = (res.x, float(res.fun)) if res.fun <= f0 else (u0, f0)
+    x = lo + np.clip(u, 0.0, 1.0) * span
+    nd = len(space.names)
+    return RefineResult(x[:nd], f, n_eval[0], bool(res.success), str(res.message),
+                        float(x[nd]) if len(x) > nd else 0.0)
+
+
+# --------------------------------------------------------------------------- population search
+@dataclass(frozen=True)
+class PopulationRun:
+    """One differential-evolution run: picklable, deterministic given its seed."""
+
+    space: ParameterSpace
+    evaluate: Evaluator
+    seed: int
+    popsize: int
+    maxiter: int
+    tol: float
+    init_points: tuple[tuple[float, ...], ...] = ()
+
+    def __call__(self) -> dict[str, Any]:
+        from scipy.optimize import differential_evolution
+
+        space, evaluate = self.space, self.evaluate
+        n_eval = [0]
+
+        def vec_cost(x: np.ndarray) -> np.ndarray:
+            # scipy passes x with shape (d, S) when vectorized=True.
+            pts = np.asarray(x, dtype=float).T
+            n_eval[0] += pts.shape[0]
+            c = np.asarray(evaluate(space.to_kernel(pts)), dtype=float)
+            return np.where(np.isfinite(c), c, 1e300)
+
+        d = len(space.names)
+        init: Any = "sobol"
+        if self.init_points:
+            rng = np.random.default_rng(self.seed)
+            m = self.popsize * d
+            base = space.lower + rng.random((m, d)) * (space.upper - space.lower)
+            pts = np.clip(np.asarray(self.init_points, float), space.lower, space.upper)
+            base[: len(pts)] = pts
+            init = base
+        res = differential_evolution(
+            vec_cost, list(space.bounds), strategy="best1bin", popsize=self.popsize,
+            maxiter=self.maxiter, tol=self.tol, atol=0.0, mutation=(0.5, 1.0),
+            recombination=0.9, rng=np.random.default_rng(self.seed), polish=False,
+            init=init, updating="deferred", vectorized=True)
+        return {"seed": self.seed, "x": np.asarray(res.x, float), "cost": float(res.fun),
+                "n_evaluations": n_eval[0], "n_generations": int(res.nit),
+                "converged": bool(res.success), "message": str(res.message)}
+
+
+def _run_population(run: PopulationRun) -> dict[str, Any]:
+    return run()
+
+
+def population_search(space: ParameterSpace, evaluate: Evaluator, /, *,
+                      seeds: Sequence[int], popsize: int, maxiter: int,
+                      tol: float, init_points: Sequence[Sequence[float]] = (),
+                      mapper: Mapper = local_map) -> list[dict[str, Any]]:
+    """Independent differential-evolution restarts, one per seed (global search).
+
+    Each restart is a deterministic unit of work (its seed fixes every random draw), so a
+    distributed mapper returns exactly what :func:`local_map` returns. Agreement of the
+    restarts' best costs and parameters is the evidence that the optimum is global.
+
+    Parameters
+    ----------
+    space : ParameterSpace
+    evaluate : Evaluator
+        Vectorised cost; called with a whole generation at a time.
+    seeds : sequence of int, keyword-only
+    popsize, maxiter, tol : keyword-only
+        scipy ``differential_evolution`` settings (population = popsize x dimensions;
+        ``tol`` is its relative convergence tolerance).
+    init_points : keyword-only
+        Points placed into every initial population (e.g. the linear optimum extended to
+        the bilinear space); the rest of the population is uniform random.
+    mapper : Mapper, keyword-only
+
+    Returns
+    -------
+    list of dict
+        Per seed: ``seed, x, cost, n_evaluations, n_generations, converged, message``.
+    """
+    runs = [PopulationRun(space, evaluate, int(s), int(popsize), int(maxiter), float(tol),
+                          tuple(tuple(float(v) for v in p) for p in init_points))
+            for s in seeds]
+    return mapper(_run_population, runs)
+
+

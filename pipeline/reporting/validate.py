@@ -1,0 +1,390 @@
+"""Paper Figs. 5-8 and the reproduction text, drawn from ``/validate`` and ``/identify``.
+
+Reads the archive through the validate and identify stages' loaders; computes nothing of
+its own. Figures go through :mod:`pipeline.reporting.plotting` (one backend, atomic save).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..model.identification import PAPER, pct as _pct
+from ..stages import identify as idmod
+from ..stages.validate import load
+from . import plotting
+
+#: Resolution of the saved figures, dpi.
+DPI = 120
+
+
+# --------------------------------------------------------------------------- figures
+def figures(archive_path: str | Path, /, *, out_dir: str | Path,
+            tests: tuple[str, str] = ("T02", "T04")) -> list[Path]:
+    """Draw paper Figs. 5-8 as PNG files into ``out_dir`` from ``/validate``.
+
+    Parameters
+    ----------
+    archive_path : path
+        A session archive after ``pipeline validate``.
+    out_dir : path, keyword-only
+        Created if missing.
+    tests : (str, str), keyword-only
+        The two tests shown in Figs. 5, 7 and 8 (the first two tests if neither exists).
+
+    Returns
+    -------
+    list of Path
+        ``fig5_time_histories.png``, ``fig6_peaks.png``, ``fig7_interaction.png``,
+        ``fig8_displacements.png``. Forces in N, time in ms, displacements in mm
+        (converted for display only).
+
+    Raises
+    ------
+    ArchiveError
+        If validate has not run.
+    """
+    plt = plotting.pyplot()
+    v = load(archive_path)
+    prim = v["primary_coupling"]
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    shown = [t for t in tests if t in v["per_test"]] or list(v["tests"])[:2]
+    models = list(v["models"])
+    written: list[Path] = []
+
+    def save(fig: Any, name: str) -> None:
+        written.append(plotting.save(fig, out_dir / name, dpi=DPI))
+
+    # Fig. 5: measured vs model plate force.
+    fig, axs = plt.subplots(1, len(shown), figsize=(5 * len(shown), 3.6), squeeze=False)
+    for ax, t in zip(axs[0], shown):
+        e = v["per_test"][t]
+        ax.plot(1e3 * e["measured_t"], e["measured_f"], "ko-", ms=3, lw=1, label="measured")
+        for m in models:
+            h = e["models"][m][prim]["history"]
+            ax.plot(1e3 * h["t"], h["plate_force"], label=f"{m} model")
+        ax.set(title=f"{t} ({e['drop_height_m']:.1f} m), trial {e['trial']}",
+               xlabel="time after impact (ms)", ylabel="plate force (N)", xlim=(-5, 30))
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    save(fig, "fig5_time_histories.png")
+
+    # Fig. 6: peaks per height.
+    fig, ax = plt.subplots(figsize=(6, 4))
+    h = [v["per_test"][t]["drop_height_m"] for t in v["tests"]]
+    ax.plot(h, [v["per_test"][t]["measured_peak_poly"] for t in v["tests"]], "ks-",
+            label="measured (poly)")
+    for m in models:
+        ax.plot(h, [v["per_test"][t]["models"][m][prim]["peak_plate"] for t in v["tests"]],
+                "o-", label=f"{m}: total (plate)")
+        ax.plot(h, [v["per_test"][t]["models"][m][prim]["peak_child"] for t in v["tests"]],
+                "^--", label=f"{m}: child")
+    ax.set(xlabel="drop height (m)", ylabel="peak force (N)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    save(fig, "fig6_peaks.png")
+
+    # Fig. 7: child force with and without plate dynamics.
+    fig, axs = plt.subplots(1, len(shown), figsize=(5 * len(shown), 3.6), squeeze=False)
+    for ax, t in zip(axs[0], shown):
+        for m in models:
+            hh = v["per_test"][t]["models"][m][prim]["history"]
+            ax.plot(1e3 * hh["t"], hh["child_force"], label=f"{m}: interactive")
+            ax.plot(1e3 * hh["t"], hh["child_force_rigid"], "--", label=f"{m}: rigid ground")
+        ax.set(title=t, xlabel="time after impact (ms)", ylabel="child force (N)")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    save(fig, "fig7_interaction.png")
+
+    # Fig. 8: displacements of both DOFs.
+    fig, axs = plt.subplots(1, 2, figsize=(10, 3.6))
+    for t in shown:
+        for m in models:
+            hh = v["per_test"][t]["models"][m][prim]["history"]
+            axs[0].plot(1e3 * hh["t"], 1e3 * hh["x_child"], label=f"{t} {m}")
+            axs[1].plot(1e3 * hh["t"], 1e3 * hh["x_surface"], label=f"{t} {m}")
+    axs[0].set(title="child DOF", xlabel="time after impact (ms)",
+               ylabel="displacement, down + (mm)")
+    axs[1].set(title="force-plate DOF", xlabel="time after impact (ms)",
+               ylabel="displacement, down + (mm)")
+    for ax in axs:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    save(fig, "fig8_displacements.png")
+    return written
+
+
+# --------------------------------------------------------------------------- reproduction report
+def _signed_range(v: Mapping[str, Any], m: str, key: str) -> list[float]:
+    xs = [float(v["per_test"][t]["models"][m][v["primary_coupling"]][key]) for t in v["tests"]]
+    return [min(xs), max(xs)]
+
+
+def _fmt(x: Any, nd: int = 1) -> str:
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return str(x)
+    return "n/a" if not np.isfinite(x) else f"{x:.{nd}f}"
+
+
+def _rng(r: Any, nd: int = 1) -> str:
+    sep = " to " if any(np.isfinite(x) and x < 0 for x in map(float, r)) else "–"
+    return f"{_fmt(r[0], nd)}{sep}{_fmt(r[1], nd)}"
+
+
+def reproduction(archive_path: str | Path, /) -> str:
+    """The reproduction report (Markdown): this session's numbers beside the paper's.
+
+    Every number of this project is read from the archive (``/identify``, ``/validate``);
+    only the paper's values are constants (:data:`pipeline.model.identification.PAPER`). Explanations of disagreements
+    cite the stored evidence (coupling-scheme differences, sampled vs polynomial peak,
+    fitted time offset, repetition spread).
+
+    Raises
+    ------
+    ArchiveError
+        If validate or identify has not run.
+    """
+    v = load(archive_path)
+    ids = {}
+    for m in v["models"]:
+        ids[m] = idmod.load_result(archive_path, model=m)
+    prim = v["primary_coupling"]
+    tests = list(v["tests"])
+    L: list[str] = []
+    L.append("# Reproduction of Shahabpoor & Pavic (2017), §2–§4, on this session\n")
+    L.append(f"Generated by `pipeline.reporting.validate.reproduction` from `{Path(archive_path).name}`."
+             f" Coupling scheme of identification and validation: **{prim}**, "
+             f"dt = {v['dt']:g} s. Nothing here is tuned to the paper.\n")
+    # Table 1
+    L.append("## Table 1: peak measured impact force\n")
+    L.append("| test | height (m) | paper F_max (N) | this session: mean F_max_poly (N) ± sd (n) | "
+             "representative trial F_max_poly (N) | diff of mean vs paper (%) |")
+    L.append("|---|---|---|---|---|---|")
+    for t in tests:
+        e = v["per_test"][t]
+        p = PAPER["table1_n"].get(t, float("nan"))
+        L.append(f"| {t} | {_fmt(e['drop_height_m'], 2)} | {_fmt(p)} | {_fmt(e['table1_mean'])} ± "
+                 f"{_fmt(e['table1_std'])} ({int(e['table1_n'])}) | "
+                 f"{_fmt(e['measured_peak_poly'])} | {_fmt(_pct(e['table1_mean'], p))} |")
+    L.append("")
+    # Identified parameters
+    L.append("## Identified parameters (identification test "
+             f"{ids[v['models'][0]]['test']})\n")
+    L.append("| model | parameter | paper | this session (representative) | repetitions mean ± sd (n) |")
+    L.append("|---|---|---|---|---|")
+    for m in v["models"]:
+        r = ids[m]
+        u = r.get("uncertainty") or {}
+        for n in r["names"]:
+            pv = PAPER[m].get(n, float("nan"))
+            scale = 100.0 if n in ("mass_frac", "zeta") else 1.0
+            unit = {"mass_frac": " % of dummy", "freq_hz": " Hz", "zeta": " %"}.get(n, "")
+            if u:
+                st = u["parameters"][n]
+                rep = f"{_fmt(scale * st['mean'], 2)} ± {_fmt(scale * st['std'], 2)} ({int(u['n'])})"
+            else:
+                rep = "n/a"
+            L.append(f"| {m} | {n}{unit} | {_fmt(scale * pv, 2)} | "
+                     f"{_fmt(scale * r['parameters'][n], 2)} | {rep} |")
+        L.append(f"| {m} | cost eq. 7 (N²) | n/a | {_fmt(r['cost'], 2)} | |")
+    L.append("")
+    for m in v["models"]:
+        r = ids[m]
+        L.append(f"- {m}: impact-time offset fitted: {bool(r['time_offset_fitted'])}; fitting "
+                 f"a shift of the impact instant gives {_fmt(1e6 * r['offset_study']['offset_s'])} µs "
+                 f"and lowers the cost by {_fmt(r['offset_study']['cost_reduction_pct'])} %.")
+        if "global" in r:
+            gl = r["global"]
+            cs = [x["cost"] for x in gl["restarts"]]
+            L.append(f"- bilinear global search: {len(cs)} restarts, best costs "
+                     f"{', '.join(_fmt(c, 2) for c in cs)} N² (relative spread "
+                     f"{_fmt(100 * gl['cost_spread_rel'], 2)} %), largest parameter "
+                     f"disagreement {_fmt(100 * gl['max_param_spread_scaled'])} % of its range.")
+            best_c = min(cs)
+            near = [x["x"] for x in gl["restarts"] if x["cost"] <= best_c * 1.02]
+            spans = {n: (min(x[n] for x in near), max(x[n] for x in near)) for n in r["names"]}
+            wide = [n for n in r["names"] if spans[n][1] - spans[n][0] >
+                    0.1 * max(abs(spans[n][1]), 1e-12)]
+            if len(near) >= 2:
+                L.append("  Parameter ranges over the restarts within 2 % of the best cost: "
+                         + ", ".join(f"{n} {_fmt(spans[n][0], 3)}–{_fmt(spans[n][1], 3)}"
+                                     for n in r["names"]) + ".")
+            if len(near) >= 2 and wide:
+                L.append(f"  {len(near)} of {len(cs)} restarts end within 2 % of the best cost "
+                         f"with different {', '.join(wide)} (> 10 % apart): the optimum's "
+                         "*cost* is well established, "
+                         "its *location* lies in a flat valley (parameters trade off). The "
+                         "repetitions are seeded with the representative's optimum, so their "
+                         "spread measures the data's variation around it, not this ambiguity.")
+            elif len(near) >= 2:
+                L.append(f"  {len(near)} of {len(cs)} restarts agree within 2 % in cost and "
+                         "10 % in every parameter: good evidence of a global optimum.")
+            else:
+                L.append("  No other restart comes within 2 % of the best cost: the global "
+                         "optimum is not confirmed; raise bilinear_restarts/maxiter.")
+    L.append("")
+    # Peak errors
+    L.append(f"## Peak total (plate) force errors per height (Fig. 6), {prim} coupling\n")
+    hdr = "| test | measured F_max_poly (N) | " + " | ".join(
+        f"{m} peak (N) | {m} err (%) | {m} err sampled (%) | {m} NRMSE" for m in v["models"])
+    L.append(hdr + " |")
+    L.append("|---|---|" + "---|" * (4 * len(v["models"])))
+    for t in tests:
+        e = v["per_test"][t]
+        cells = []
+        for m in v["models"]:
+            d = e["models"][m][prim]
+            cells += [_fmt(d["peak_plate"]), _fmt(d["peak_err_pct"]),
+                      _fmt(d["peak_err_sampled_pct"]), _fmt(d["nrmse"], 3)]
+        L.append(f"| {t} | {_fmt(e['measured_peak_poly'])} | " + " | ".join(cells) + " |")
+    L.append("")
+    L.append("| model | paper |peak error| (%) | this session, all heights (%) | "
+             "validation heights only (%) | sampled-vs-sampled (%) |")
+    L.append("|---|---|---|---|---|")
+    for m in v["models"]:
+        rr = v["ranges"][m]
+        pr = PAPER["peak_error_pct"][m]
+        L.append(f"| {m} | {_fmt(pr[0], 0)}–{_fmt(pr[1], 0)} | {_rng(rr['abs_peak_err_pct'])} | "
+                 f"{_rng(rr['abs_peak_err_pct_validation_only'])} | "
+                 f"{_rng(rr['abs_peak_err_sampled_pct'])} |")
+    L.append("")
+    # Interaction
+    L.append("## Interaction: child force with vs without the plate's dynamics (Fig. 7)\n")
+    L.append("`(F_child,rigid − F_child,plate) / F_child,rigid × 100`, same child parameters.\n")
+    L.append("| test | " + " | ".join(f"{m} (%)" for m in v["models"]) +
+             " | paper parameters, linear (%) | paper parameters, bilinear (%) |")
+    L.append("|---|" + "---|" * (len(v["models"]) + 2))
+    for t in tests:
+        e = v["per_test"][t]["models"]
+        L.append(f"| {t} | " + " | ".join(_fmt(e[m][prim]["interaction_pct"], 2)
+                                          for m in v["models"]) +
+                 f" | {_fmt(e['paper_linear'][prim]['interaction_pct'], 2)} | "
+                 f"{_fmt(e['paper_bilinear'][prim]['interaction_pct'], 2)} |")
+    L.append(f"\nPaper: {PAPER['interaction_pct'][0]:g}–{PAPER['interaction_pct'][1]:g} %. "
+             "This session: " + "; ".join(f"{m} {_rng(v['ranges'][m]['interaction_pct'], 2)} %"
+                                          for m in v["models"]) + ".\n")
+    L.append("Child force against the plate (total) force (Fig. 6): the peak child force is "
+             + "; ".join(f"{m} {_rng(_signed_range(v, m, 'child_to_plate_pct'))} %"
+                         for m in list(v["models"]) + ["paper_linear", "paper_bilinear"])
+             + " relative to the peak plate force (paper: 'considerably different').\n")
+    L.append("Evidence for the size of the interaction (Fig. 8): the plate DOF's peak "
+             "displacement is " + "; ".join(
+                 f"{m} {_rng(v['ranges'][m]['plate_to_child_displacement_pct'], 2)} %"
+                 for m in list(v["models"]) + ["paper_linear"]) +
+             " of the child DOF's peak displacement, and the top plate is "
+             f"{_fmt(v['surface_mass'] / v['child_mass'], 0)} times heavier than the identified "
+             "linear child: the child barely moves the plate during the impact, so its force "
+             "can differ from the rigid-ground one only by about that fraction. A 3–7 % "
+             "difference would need a plate displacement of that order of the child's.\n")
+    # Paper parameters directly
+    L.append("## The engine run with the paper's identified parameters\n")
+    L.append(f"x_max = {_fmt(1e3 * v['paper_x_max'], 3)} mm and v_max = "
+             f"{_fmt(v['paper_v_max'], 3)} m/s from the paper's linear model at the "
+             "identification test (same definition as `identify`).\n")
+    L.append("| test | paper Table 1 (N) | measured here (N) | linear: plate / child / rigid child (N) "
+             "| bilinear: plate / child / rigid child (N) | linear err vs paper Table 1 (%) | "
+             "bilinear err vs paper Table 1 (%) |")
+    L.append("|---|---|---|---|---|---|---|")
+    for t in tests:
+        e = v["per_test"][t]
+        pl, pb = e["models"]["paper_linear"][prim], e["models"]["paper_bilinear"][prim]
+        p = PAPER["table1_n"].get(t, float("nan"))
+        L.append(f"| {t} | {_fmt(p)} | {_fmt(e['measured_peak_poly'])} | "
+                 f"{_fmt(pl['peak_plate'])} / {_fmt(pl['peak_child'])} / {_fmt(pl['peak_child_rigid'])} | "
+                 f"{_fmt(pb['peak_plate'])} / {_fmt(pb['peak_child'])} / {_fmt(pb['peak_child_rigid'])} | "
+                 f"{_fmt(_pct(pl['peak_plate'], p))} | {_fmt(_pct(pb['peak_plate'], p))} |")
+    L.append("")
+    # Coupling schemes
+    L.append("## Staggered (paper's ABM) vs monolithic coupling at this time step\n")
+    L.append("Relative difference monolithic − staggered, % of the primary scheme.\n")
+    L.append("| model | peak plate (%) | peak child (%) |")
+    L.append("|---|---|---|")
+    for m in list(v["models"]) + ["paper_linear", "paper_bilinear"]:
+        rr = v["ranges"][m]
+        L.append(f"| {m} | {_rng(rr['coupling_diff_peak_plate_pct'], 3)} | "
+                 f"{_rng(rr['coupling_diff_peak_child_pct'], 3)} |")
+    L.append("")
+    # Adequacy of the fits
+    L.append("## How well the identified models fit at all\n")
+    L.append("| model | RSS eq. 7 (N²) | RMS residual per sample (N) | pre-impact noise sd (N) | "
+             "parameters at a search bound | fitted impact shift (µs) |")
+    L.append("|---|---|---|---|---|---|")
+    for m in v["models"]:
+        r = ids[m]
+        ab = ", ".join(r["at_bounds"]) or "none"
+        off = r["offset_study"]
+        L.append(f"| {m} | {_fmt(r['cost'], 1)} | {_fmt(r['rms_residual_n'], 2)} | "
+                 f"{_fmt(r['noise_sd_n'], 3)} | {ab} | {_fmt(1e6 * off['offset_s'], 1)}"
+                 + (" (at its bound)" if r["offset_at_bound"] else "") + " |")
+    L.append("")
+    worst = max(ids[m]["rms_residual_n"] / ids[m]["noise_sd_n"] for m in v["models"])
+    if worst > 10:
+        L.append(f"The residual is up to {_fmt(worst, 0)} times the measurement noise: the "
+                 "misfit is structural (the model cannot represent the measured curve), not "
+                 "noise. Parameters pinned at a search bound point the same way: they "
+                 "compensate for something the model lacks (for instance plate parameters "
+                 "that differ from the datasheet values used here, or a body that is not an "
+                 "SDOF), which `pipeline diagnose` is built to locate.\n")
+    else:
+        L.append("The residuals are within an order of magnitude of the measurement noise.\n")
+    # Explanations (conditional on the stored evidence)
+    L.append("## Where the numbers disagree, and what the evidence says\n")
+    pl = [abs(_pct(v["per_test"][t]["models"]["paper_linear"][prim]["peak_plate"],
+                   PAPER["table1_n"][t])) for t in tests if t in PAPER["table1_n"]]
+    pb = [abs(_pct(v["per_test"][t]["models"]["paper_bilinear"][prim]["peak_plate"],
+                   PAPER["table1_n"][t])) for t in tests if t in PAPER["table1_n"]]
+    if pl:
+        L.append(f"- **the paper's own parameters against the paper's own Table 1**: this engine "
+                 f"gives peak plate forces {_fmt(min(pl))}–{_fmt(max(pl))} % (linear) and "
+                 f"{_fmt(min(pb))}–{_fmt(max(pb))} % (bilinear) away from Table 1, against the "
+                 "paper's stated 5–13 % and 2–10 %. The coupling scheme cannot account for "
+                 "the difference (table above); the paper does not give its time step or say "
+                 "whether its plotted 'total force' is sampled, and its bilinear x_max/v_max "
+                 "definition is reconstructed here (peak relative displacement/velocity of "
+                 "the linear model in contact), so these are the unverifiable links.")
+    for m in v["models"]:
+        rr = v["ranges"][m]
+        gap = max(abs(abs(v["per_test"][t]["models"][m][prim]["peak_err_pct"]) -
+                      abs(v["per_test"][t]["models"][m][prim]["peak_err_sampled_pct"]))
+                  for t in tests)
+        L.append(f"- **{m} peak errors** {_rng(rr['abs_peak_err_pct'])} % against the polynomial "
+                 f"peak, {_rng(rr['abs_peak_err_sampled_pct'])} % sampled-vs-sampled (model "
+                 "sampled at the measured instants). The two differ by up to "
+                 f"{_fmt(gap)} percentage points: that much of the error is the *definition* "
+                 "of the measured peak (a polynomial through 1 kHz maxima against the model's "
+                 "continuous peak), the rest is the model.")
+        cd = max(abs(x) for x in rr["coupling_diff_peak_plate_pct"])
+        L.append(f"- **coupling scheme ({m})**: the staggered scheme's one-step lag changes the "
+                 f"peak plate force by at most {_fmt(cd, 3)} % at dt = {v['dt']:g} s, so the "
+                 "scheme alone " + ("cannot" if cd < 1.0 else "can") +
+                 " explain a percent-level disagreement.")
+    if "linear" in ids:
+        r = ids["linear"]
+        pm = r["parameters"]
+        u = r.get("uncertainty") or {}
+        adequate = r["rms_residual_n"] < 10 * r["noise_sd_n"] and not r["at_bounds"]
+        L.append(f"- **identified linear parameters** (m {_fmt(100 * pm['mass_frac'])} %, "
+                 f"f {_fmt(pm['freq_hz'])} Hz, ζ {_fmt(100 * pm['zeta'])} %) against the "
+                 "paper's 60 %, 70 Hz, 25 % (repetition sd "
+                 + (", ".join(f"{n} {_fmt(u['parameters'][n]['std'], 3)}" for n in r['names'])
+                    if u else "n/a") + "): "
+                 + ("the fit reaches the noise level, so a difference beyond the spread is a "
+                    "different body, not a failed fit." if adequate else
+                    "the fit does not reach the noise level (previous section), so these are "
+                    "the parameters of the best *compromise* of an inadequate model; they should "
+                    "not be read as the body's properties."))
+    for t in tests:
+        if t == ids[v["models"][0]]["test"]:
+            e = v["per_test"][t]["models"]
+            L.append(f"- **paper parameters on this session's {t}**: RSS over the validation "
+                     f"window {_fmt(e['paper_linear'][prim]['rss'], 1)} N² (linear) and "
+                     f"{_fmt(e['paper_bilinear'][prim]['rss'], 1)} N² (bilinear), against "
+                     + ", ".join(f"{m} {_fmt(e[m][prim]['rss'], 1)} N²" for m in v["models"])
+                     + " for the identified ones (same window).")
+    L.append("")
+    return "\n".join(L) + "\n"

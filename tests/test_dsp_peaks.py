@@ -1,0 +1,70 @@
+"""Tests of pipeline.dsp.peaks: the paper's polynomial estimate and its sampling spread.
+
+Truth comes from polynomials (recovered exactly) and the continuous pulse model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from pipeline.dsp.peaks import PeakEstimate, poly_peak, poly_sampling_spread
+from pipeline.dsp.phases import Phases
+from pipeline.dsp.pulse import pulse_model
+from pipeline.errors import InputError
+
+
+DT = 1e-3
+
+
+def test_poly_peak_recovers_a_polynomial_exactly_and_documents_samples():
+    t = np.arange(100) * DT
+    # pulse made of a 4th-order polynomial between A (index 40) and D (index 50)
+    u = (t - t[40]) / (t[50] - t[40])
+    p = np.where((u >= 0) & (u <= 1), 400.0 * u * (1 - u) * (1 + u) + 1e-9, 0.0)
+    p[50] = -1.0  # D: first sample below the baseline
+    ph = Phases(iA=40, iB=46, iC=-1, iD=50, tA=t[40], tB=t[46], tC=np.nan, tD=t[50],
+                FB=p[46], FC=np.nan)
+    q = p.copy()
+    q[50] = 0.0
+    est = poly_peak(t, q, phases=ph, level=0.0, noise_sigma=0.1, order=6)
+    uu = np.linspace(0, 1, 100001)
+    assert_allclose(est.value, np.max(400 * uu * (1 - uu) * (1 + uu)), rtol=1e-8)
+    assert_allclose(est.fit_time, t[40:51])  # exactly samples iA..iD inclusive
+    assert est.params["n_fitted"] == 11
+    too_few = poly_peak(t, q, phases=ph, level=0.0, noise_sigma=0.1, order=12)
+    assert np.isnan(too_few.value) and "11 samples for 13 coefficients" in too_few.params[
+        "reason"]
+    with pytest.raises(InputError, match="'all' or 'upper'"):
+        poly_peak(t, q, phases=ph, level=0.0, noise_sigma=0.1, samples="max")
+
+
+def test_poly_upper_drops_interior_minima():
+    t = np.arange(60) * DT
+    y = np.zeros(60)
+    y[20:29] = [0, 100, 300, 150, 250, 200, 100, 50, -5]
+    ph = Phases(iA=20, iB=22, iC=24, iD=28, tA=t[20], tB=t[22], tC=t[24], tD=t[28],
+                FB=300, FC=250)
+    allfit = poly_peak(t, y, phases=ph, level=0.0, noise_sigma=1.0, order=4)
+    upper = poly_peak(t, y, phases=ph, level=0.0, noise_sigma=1.0, order=4, samples="upper")
+    assert allfit.params["n_fitted"] == 9 and upper.params["n_fitted"] == 8
+    assert t[23] not in upper.fit_time  # the local minimum (150 N) is not fitted
+
+
+def test_poly_estimate_converges_with_resolution_of_the_pulse():
+    """The paper's estimator on a plate-filtered impact pulse: its error (RMS over random
+    sampling phases) shrinks as the same pulse is stretched in time (better resolved at
+    1 kHz); at the real time scale (70 Hz body, 370 Hz plate) it is several per cent."""
+    errs = []
+    for stretch in (1, 2, 4, 8):
+        _, tf, fp = pulse_model(np.array([0.06 * stretch]), t0=0.0, amplitude=300.0,
+                                freq_hz=70.0 / stretch, zeta=0.25, plate_hz=370.0 / stretch,
+                                plate_zeta=0.01, h=1e-5 * stretch)
+        pulse = PeakEstimate(float(np.max(fp)), 0.0, 0.0, np.array([]), np.array([]), tf, fp,
+                             0.0)
+        sd, bias = poly_sampling_spread(pulse, dt=DT, noise_sigma=0.1, n=24, seed=4)
+        errs.append(np.hypot(sd, bias) / np.max(fp))
+    assert np.all(np.diff(errs) < 0)
+    assert errs[-1] < 0.02
+    assert errs[0] > 0.04  # at 1 kHz the paper's polynomial is off by several per cent

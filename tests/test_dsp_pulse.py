@@ -1,0 +1,87 @@
+"""Tests of pipeline.dsp.pulse: the pulse model and its fit.
+
+Truth comes from closed forms (the undamped pulse), an independent solver
+(scipy.signal.lsim for the plate filter) and an exact coupled 2-DOF solution
+(trial_factory).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.testing import assert_allclose
+from scipy import signal as sps
+
+from pipeline.dsp.onset import find_onset
+from pipeline.dsp.phases import impact_phases
+from pipeline.dsp.pulse import fit_pulse, kv_pulse, plate_filter, pulse_model
+
+from trial_factory import make_trial
+
+
+DT = 1e-3
+
+
+def test_kv_pulse_undamped_is_half_sine():
+    tau = np.linspace(-1e-3, 10e-3, 2001)
+    F = kv_pulse(tau, amplitude=300.0, freq_hz=100.0, zeta=0.0)
+    expect = np.where((tau >= 0) & (tau < 5e-3), 300.0 * np.sin(2 * np.pi * 100 * tau), 0.0)
+    assert_allclose(F, expect, atol=1e-6 * 300)
+
+
+def test_kv_pulse_damped_starts_with_step_and_ends_at_zero_force():
+    tau = np.linspace(0.0, 10e-3, 100001)
+    F = kv_pulse(tau, amplitude=100.0, freq_hz=70.0, zeta=0.25)
+    assert_allclose(F[0], 2 * 0.25 * 100.0, rtol=1e-12)  # c v = 2 zeta m w v
+    assert np.all(F >= 0.0)
+    end = tau[np.nonzero(F > 0)[0][-1]]
+    # separation precedes the half period of the damped oscillation
+    assert end < np.pi / (2 * np.pi * 70.0 * np.sqrt(1 - 0.25 ** 2))
+
+
+def test_plate_filter_matches_lsim():
+    h = 1e-5
+    t = np.arange(0, 0.02, h)
+    u = kv_pulse(t - 1e-3, amplitude=200.0, freq_hz=80.0, zeta=0.2)
+    w = 2 * np.pi * 333.0
+    sys_ = sps.lti([2 * 0.025 * w, w ** 2], [1.0, 2 * 0.025 * w, w ** 2])
+    _, y_ref, _ = sps.lsim(sys_, u, t)
+    y = plate_filter(u, dt=h, freq_hz=333.0, zeta=0.025)
+    # lsim interpolates the input linearly, the bilinear transform is 2nd order: both
+    # converge; at h = 1e-5 (w h = 0.02) they agree to ~1e-3 of the peak
+    assert_allclose(y, y_ref, atol=2e-3 * np.max(np.abs(y_ref)))
+
+
+def test_pulse_fit_recovers_its_own_model_exactly():
+    """Known-truth recovery: samples of the model itself, no noise."""
+    t = np.arange(300) * DT
+    truth = dict(t0=0.1504, amplitude=320.0, freq_hz=72.0, zeta=0.22, plate_hz=340.0,
+                 plate_zeta=0.02)
+    y, tf, fp = pulse_model(t, **truth)
+    y = y + 0.0  # noise-free
+    on = find_onset(t, y + np.random.default_rng(0).normal(0, 1e-3, t.size))
+    ph = impact_phases(t, y, onset=on)
+    pf = fit_pulse(t, y, phases=ph, level=0.0, noise_sigma=1e-3, plate_hz=370.0,
+                   plate_zeta=0.01)
+    assert_allclose(pf.params["t0"], truth["t0"], atol=1e-3 * DT)
+    assert_allclose(pf.value, np.max(fp), rtol=1e-4)
+    for k in ("freq_hz", "zeta", "plate_hz"):
+        assert_allclose(pf.params[k], truth[k], rtol=1e-2)
+    assert pf.sigma < 0.01 * pf.value
+
+
+def test_pulse_fit_on_exact_coupled_2dof_drop():
+    """The factory's exact coupled child+plate solution (a more detailed model), with noise."""
+    errs, t0errs = [], []
+    for seed in range(4):
+        tr, truth = make_trial(seed=seed, height=(0.3, 0.9)[seed % 2])
+        t, fz = tr.plate.time, tr.plate["Fz"]
+        on = find_onset(t, fz)
+        ph = impact_phases(t, fz, onset=on)
+        pf = fit_pulse(t, fz, phases=ph, level=on.level, noise_sigma=on.sigma,
+                       plate_hz=370.0, plate_zeta=0.01)
+        errs.append((pf.value - truth.peak_plate) / truth.peak_plate)
+        t0errs.append((pf.params["t0"] - truth.impact_time) / DT)
+        # the stated uncertainty covers the error (model differences are small here)
+        assert abs(pf.value - truth.peak_plate) < 5 * pf.sigma + 0.005 * truth.peak_plate
+    assert np.max(np.abs(errs)) < 0.01
+    assert np.max(np.abs(t0errs)) < 0.05  # a twentieth of a sample

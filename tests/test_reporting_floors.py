@@ -1,0 +1,80 @@
+"""Tests of the floors figures and notes (pipeline.reporting.floors), from a stored study."""
+
+from __future__ import annotations
+
+import pytest
+
+from pipeline.errors import ArchiveError
+from pipeline.model import floors as model
+from pipeline.reporting import floors as reporting
+from pipeline.stages import floors
+
+from _floors_data import small_config
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    """A small stored study with one evidence rerun and the released-floor check."""
+    path = tmp_path_factory.mktemp("floors") / "floors.h5"
+    cfg = small_config(evidence=True, evidence_couplings=["staggered"], evidence_dt=[2e-5])
+    floors.run(path, config=cfg)
+    return path
+
+
+def test_write_figures_writes_every_named_png(study, tmp_path):
+    paths = reporting.write_figures(floors.read_results(study), tmp_path / "figs")
+    assert [p.rsplit("/", 1)[-1] for p in paths] == reporting.figure_names()
+    for p in paths:
+        with open(p, "rb") as fh:
+            assert fh.read(8) == PNG
+
+
+def test_figures_default_folder_and_reuse(study):
+    paths = reporting.figures(study)
+    assert paths[0] == str(study.parent / "floors_figures" / "fig9.png")
+    before = [(study.parent / "floors_figures" / n).stat().st_mtime_ns
+              for n in reporting.figure_names()]
+    assert reporting.figures(study, reuse=True) == paths
+    after = [(study.parent / "floors_figures" / n).stat().st_mtime_ns
+             for n in reporting.figure_names()]
+    assert after == before  # reused, not redrawn
+
+
+def test_report_carries_the_stored_numbers(study, tmp_path):
+    s = floors.summary(study)
+    md = reporting.write_report(study, tmp_path / "repro.md")
+    assert (tmp_path / "repro.md").read_text() == md
+    assert "| §5: up to 37 %, raised floor mass 100-1000 kg | 37 % | " \
+           f"{s['sweeps']['raised_mass']['ipe_max_pct']:.1f} %" in md
+    assert "staggered, dt = 2e-05 s" in md
+    for section in ("## Evidence 1", "## Evidence 2", "## Evidence 3",
+                    "## Where the numbers differ, and why"):
+        assert section in md
+    # Evidence 2: the closed form of the heaviest human on the lightest raised floor
+    assert f"| {model.free_mass_estimate_pct(100.0, 100.0):.1f} |" in md
+
+
+def test_report_of_an_archive_without_floors(tmp_path):
+    import h5py
+
+    p = tmp_path / "x.h5"
+    with h5py.File(p, "w"):
+        pass
+    with pytest.raises(ArchiveError, match=r"x\.h5: archive has no /floors group"):
+        reporting.write_report(p, tmp_path / "r.md")
+    with pytest.raises(ArchiveError, match=r"x\.h5: archive has no /floors group"):
+        reporting.figures(p)
+
+
+def test_text_and_case_text(study):
+    s = dict(floors.summary(study), status="ran", figures=["a.png"])
+    t = reporting.text(s)
+    assert t.startswith(f"floors: ran (monolithic, dt = 2e-05 s, {s['n_cases']} cases")
+    assert "(d) raised_mass" in t and "figure: a.png" in t
+    r = model.case(human_mass_kg=60, human_freq_hz=10, human_zeta=0.1, floor_mass_kg=500,
+                   floor_freq_hz=20, floor_zeta=0.01)
+    t = reporting.case_text(r)
+    assert t.startswith("human 60 kg, 10 Hz, zeta 0.1; floor 500 kg, 20 Hz, zeta 0.01")
+    assert f"IPE {r['ipe_pct']:.2f} %" in t
