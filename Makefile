@@ -17,7 +17,7 @@ help:
 	@echo "make run    - set up and run the whole pipeline on $(SESSION) into $(OUT)/"
 	@echo "make test   - set up and run the tests"
 	@echo "make bench  - run the benchmarks, print JSON"
-	@echo "make check-diagnosis - injection-recovery proof of pipeline diagnose (~20 min)"
+	@echo "make check-diagnosis - injection-recovery proof of pipeline diagnose (~30 min)"
 	@echo "make run SESSION=path OUT=path [CONFIG=file] - any session; make stage-<name> - one stage"
 	@echo "make verify - re-derive $(OUT)/archive.h5 from the raw inputs and compare"
 

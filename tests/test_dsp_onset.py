@@ -78,12 +78,11 @@ def test_onset_errors_name_the_problem():
 
 def test_onset_on_real_landing():
     """The real 1 kHz landing: flight phase recorded as exact zeros, then the landing."""
-    pd = pytest.importorskip("pandas")
     if not REAL.is_file():
         pytest.skip(f"real data not found: {REAL}")
-    d = pd.read_csv(REAL)
-    t = d["time"].to_numpy(float)
-    fz = (d["ground_force1_vy"] + d["ground_force2_vy"]).to_numpy(float)
+    d = np.genfromtxt(REAL, delimiter=",", names=True)
+    t = np.asarray(d["time"], float)
+    fz = np.asarray(d["ground_force1_vy"] + d["ground_force2_vy"], float)
     on = find_onset(t, fz)
     # the flight phase is 0.0 exactly from 1.803 s; the first loaded sample is at 2.081 s
     assert_allclose(t[on.index], 2.081, atol=1e-9)

@@ -241,7 +241,7 @@ def test_sweeps_shapes_and_consistency_with_single_cases():
 
 
 def test_dask_local_cluster_gives_identical_results():
-    distributed = pytest.importorskip("distributed")
+    import distributed  # a dependency: never skipped
     cfg = small_config(chunk_size=7)  # several tasks per window group
     local = floors.compute_sweeps(cfg)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
