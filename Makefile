@@ -33,7 +33,7 @@ test: $(STAMP)
 	PIPELINE_PROGRESS=0 $(BIN)/python -m pytest -q
 
 bench: $(STAMP)
-	PIPELINE_PROGRESS=0 $(BIN)/python -m benchmarks
+	@PIPELINE_PROGRESS=0 $(BIN)/python -m benchmarks
 
 sample-data: $(STAMP)
 	$(BIN)/pipeline synth --out sample_data/session --seed 2017 --force
