@@ -109,6 +109,10 @@ class Mapper:
     __call__ = map
 
 
+#: The in-process mapper: the default of every model function that takes a ``mapper``.
+INPROCESS = Mapper("inprocess", "inprocess", 1)
+
+
 def _workers(jobs: int | None) -> int:
     n = (os.cpu_count() or 1) if jobs is None else int(jobs)
     if n < 1:
@@ -138,7 +142,7 @@ def mapper(scheduler: Any = None, /, *, jobs: int | None = None,
         reached (the address is named).
     """
     if scheduler is None or scheduler == "inprocess":
-        yield Mapper("inprocess", "inprocess", 1)
+        yield INPROCESS
         return
     if not isinstance(scheduler, str):  # a distributed.Client
         yield Mapper("dask", str(scheduler.scheduler.address), _client_workers(scheduler),

@@ -111,3 +111,19 @@ def test_reading_a_non_mcap_file_names_the_file(tmp_path):
         mcaplog.read(bad)
     with pytest.raises(InputError, match="MCAP file not found"):
         mcaplog.read(tmp_path / "missing.mcap")
+
+
+def test_message_counts_from_the_summary_and_their_errors(tmp_path):
+    path = tmp_path / "c.mcap"
+    with mcaplog.open_log(path) as log:
+        log.channel("/x", schema="pipeline.Event")
+        for i in range(3):
+            log.write("/x", log_time_ns=i, message={"trial_id": "a", "name": "A", "t": 0.0})
+    assert mcaplog.message_counts(path) == {"/x": 3}
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    with pytest.raises(InputError, match=r"x.mcap: not a readable MCAP file: InvalidMagic"):
+        mcaplog.message_counts(bad)
+    with pytest.raises(InputError, match=r"missing.mcap: not a readable MCAP file: "
+                                         r"FileNotFoundError"):
+        mcaplog.message_counts(tmp_path / "missing.mcap")

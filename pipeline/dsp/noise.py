@@ -84,6 +84,15 @@ class Tare:
     start: float
     stop: float
 
+    def mask(self, time: np.ndarray, /) -> np.ndarray:
+        """Which of ``time`` (s) lie in the stretch (the samples :func:`tare` averaged)."""
+        return _in_stretch(np.asarray(time, dtype=float), self.start, self.stop)
+
+
+def _in_stretch(t: np.ndarray, start: float, stop: float) -> np.ndarray:
+    # both bounds included, compared exactly: the one definition of the stretch's samples
+    return (t >= start) & (t <= stop)
+
 
 def tare(time: np.ndarray, force: np.ndarray, /, *, impact_time: float, window_s: float,
          guard_s: float) -> Tare:
@@ -133,9 +142,9 @@ def tare(time: np.ndarray, force: np.ndarray, /, *, impact_time: float, window_s
     if not guard_s >= 0:
         raise InputError(f"the tare guard_s must be >= 0 s, got {guard_s!r}",
                          field="guard_s")
-    stop = impact_time - guard_s
-    start = stop - window_s
-    sel = (t >= start) & (t <= stop)
+    stop = float(impact_time - guard_s)
+    start = float(stop - window_s)
+    sel = _in_stretch(t, start, stop)
     n = int(np.count_nonzero(sel))
     where = (f"the {window_s} s tare stretch ending {guard_s} s before the impact at "
              f"{impact_time:.6f} s")
@@ -153,5 +162,4 @@ def tare(time: np.ndarray, force: np.ndarray, /, *, impact_time: float, window_s
     if bad:
         raise InputError(f"{where} contains NaN or inf ({bad} of {n} samples)", field="Fz")
     noise_sd = float(np.std(vals, ddof=1)) if n >= 3 else float("nan")
-    return Tare(level=float(np.mean(vals)), noise_sd=noise_sd, n=n, start=float(start),
-                stop=float(stop))
+    return Tare(level=float(np.mean(vals)), noise_sd=noise_sd, n=n, start=start, stop=stop)

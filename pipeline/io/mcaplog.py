@@ -209,5 +209,25 @@ def read_metadata(path: str | os.PathLike, /) -> dict[str, dict[str, str]]:
         return {}
 
 
+def message_counts(path: str | os.PathLike, /) -> dict[str, int]:
+    """Messages per topic, from the file's summary section (no message is decoded).
+
+    Raises
+    ------
+    InputError
+        If the file is missing, not a readable MCAP file, or has no summary statistics.
+    """
+    try:
+        with open(path, "rb") as fh:
+            s = make_reader(fh).get_summary()
+    except (OSError, *_BROKEN) as exc:
+        raise InputError(f"not a readable MCAP file: {type(exc).__name__}: {exc}",
+                         file=str(path)) from None
+    if s is None or s.statistics is None:
+        raise InputError("not a readable MCAP file: it has no summary statistics",
+                         file=str(path))
+    return {s.channels[cid].topic: n for cid, n in s.statistics.channel_message_counts.items()}
+
+
 __all__ = ["SCHEMA_DIR", "schema_path", "load_schema", "stamp", "seconds_to_ns", "clean",
-           "McapLog", "open_log", "read", "read_metadata"]
+           "McapLog", "open_log", "read", "read_metadata", "message_counts"]

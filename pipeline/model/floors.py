@@ -53,7 +53,7 @@ import numpy as np
 from .. import config as cfgmod
 from ..config import FloorsConfig
 from ..errors import ConfigError
-from ..parallel import Mapper
+from ..parallel import INPROCESS, Mapper
 from . import newmark
 
 SWEEP_NAMES = ("building_zeta", "raised_zeta", "building_mass", "raised_mass",
@@ -363,12 +363,7 @@ def _contact_ended(res: Any, *, duration: float, dt: float) -> np.ndarray:
 def _map(tasks: list[tuple[dict[str, np.ndarray], dict[str, Any]]], *,
          mapper: Mapper | None, label: str) -> list[dict[str, np.ndarray]]:
     """``run_chunk(params, **kw)`` for every task, in order, on ``mapper`` (or in-process)."""
-    if mapper is None:
-        from ..parallel import mapper as open_mapper
-
-        with open_mapper(None) as m:
-            return m.map(run_task, tasks, label=label)
-    return mapper.map(run_task, tasks, label=label)
+    return (mapper or INPROCESS).map(run_task, tasks, label=label)
 
 
 def initial_windows(human_freq_hz: np.ndarray, /, *, window_periods: float,

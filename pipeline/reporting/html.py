@@ -52,7 +52,7 @@ from ..stages import export as export_stage
 from ..stages import floors as floors_stage
 from ..stages import identify as identify_stage
 from ..stages import validate as validate_stage
-from ..stages._common import ArchiveView, hash_groups
+from ..stages._common import ArchiveView, hash_groups, identify_record
 from . import diagnose as diagnose_report
 from . import figures as paper_figures
 from . import floors as floors_report
@@ -361,7 +361,7 @@ def _section_represent(f: h5py.File, figs: Figures) -> str:
 def _section_identify(archive_path: Path, f: h5py.File, figs: Figures) -> str:
     out = ["<h2>Identified child model (paper §4)</h2>"]
     models = [m for m in (sorted(f["identify"]) if "identify" in f else [])
-              if _done(f, f"identify_{m}")]
+              if _done(f, identify_record(m))]
     if not models:
         return "".join(out) + not_run("identify")
     plt = figs.plt
@@ -408,12 +408,11 @@ def _model_histories(view: ArchiveView, test: str) -> dict[str, dict[str, np.nda
     parameters (models without stored parameters are left out)."""
     f = view.f
     hist = {}
+    height = _test_height(view, test)
     for model, group in export_stage.model_sources(f):
         h = export_stage.stored_history(f, model_group=group, model=model, test=test)
-        if h is None and group.startswith("/identify/"):
-            height = _test_height(view, test)
-            if height is not None:
-                h = export_stage.simulate_identified(view, model, test, height, 1e-5)
+        if h is None and group.startswith("/identify/") and height is not None:
+            h = export_stage.simulate_identified(view, model, test, height, 1e-5)
         if h is not None:
             hist[model] = h
     return hist

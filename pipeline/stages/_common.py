@@ -149,6 +149,8 @@ class ArchiveView:
         self.f = f
         self.file = str(f.filename)
         self._trials: dict[str, Trial] = {}
+        self._manifests: dict[str, dict[str, Any]] = {}
+        self._tares: dict[str, dsp.Tare] = {}
 
     # ------------------------------------------------------------------ session
     @functools.cached_property
@@ -199,9 +201,10 @@ class ArchiveView:
         return self._trials[trial_id]
 
     def manifest(self, trial_id: str, /) -> dict[str, Any]:
-        """The trial's manifest row."""
-        self._group(trial_id)
-        return json.loads(self.f["trials"][trial_id].attrs["manifest_row"])
+        """The trial's manifest row (parsed once for the view's life)."""
+        if trial_id not in self._manifests:
+            self._manifests[trial_id] = json.loads(self._group(trial_id).attrs["manifest_row"])
+        return self._manifests[trial_id]
 
     def test_of(self, trial_id: str, /) -> str:
         """The trial's test (drop height label) from the manifest."""
@@ -260,13 +263,17 @@ class ArchiveView:
             out.setdefault(self.test_of(tid), []).append(tid)
         return out
 
-    def representative(self, test: str, /) -> str:
-        """The representative trial of ``test`` (ArchiveError if represent has not run)."""
+    def represent(self, test: str, /) -> dict[str, Any]:
+        """The represent result of ``test`` (ArchiveError if represent has not run)."""
         path = f"tests/{test}/represent"
         if path not in self.f:
             raise ArchiveError(f"no /{path} (run `pipeline represent` first)",
                                file=self.file, field=path)
-        return str(arc.read_dict(self.f[path])["representative"])
+        return arc.read_dict(self.f[path])
+
+    def representative(self, test: str, /) -> str:
+        """The representative trial of ``test`` (ArchiveError if represent has not run)."""
+        return str(self.represent(test)["representative"])
 
     def identify_config(self, model: str, /) -> IdentifyConfig:
         """The config identify recorded for ``model`` (``/stages/identify_<model>``).
@@ -308,22 +315,25 @@ class ArchiveView:
         return float(attrs["tare_s"]), float(attrs["tare_guard_s"])
 
     def tare(self, trial_id: str, /) -> dsp.Tare:
-        """The trial's tare (mean and scatter of Fz over screen's tare stretch).
+        """The trial's tare (mean and scatter of Fz over screen's tare stretch; computed
+        once for the view's life).
 
         Raises
         ------
         ArchiveError
             If the stretch is empty or not finite (the message says which and where).
         """
-        window_s, guard_s = self.tare_settings(trial_id)
-        tr = self.trial(trial_id)
-        try:
-            return dsp.tare(tr.plate.time, tr.plate["Fz"],
-                            impact_time=self.impact_time_s(trial_id), window_s=window_s,
-                            guard_s=guard_s)
-        except PipelineError as exc:
-            raise ArchiveError(exc.detail, file=self.file, trial=trial_id,
-                               field="raw/plate/Fz") from None
+        if trial_id not in self._tares:
+            window_s, guard_s = self.tare_settings(trial_id)
+            tr = self.trial(trial_id)
+            try:
+                self._tares[trial_id] = dsp.tare(
+                    tr.plate.time, tr.plate["Fz"], impact_time=self.impact_time_s(trial_id),
+                    window_s=window_s, guard_s=guard_s)
+            except PipelineError as exc:
+                raise ArchiveError(exc.detail, file=self.file, trial=trial_id,
+                                   field="raw/plate/Fz") from None
+        return self._tares[trial_id]
 
     def window(self, trial_id: str, /, *, start_s: float, stop_s: float,
                open_start: bool = False) -> Window:
@@ -359,10 +369,9 @@ class ArchiveView:
             raise ArchiveError(f"NaN or inf in the plate force within {start_s:g} .. "
                                f"{stop_s:g} s of the impact", file=self.file, trial=trial_id,
                                field="raw/plate/Fz")
-        base = (time >= ta.start - 1e-12) & (time <= ta.stop + 1e-12)
         return Window(trial_id, self.test_of(trial_id), self.drop_height_m(trial_id), t_imp,
                       float(tr.plate.rate), rel[sel], fz[sel] - ta.level, ta,
-                      fz[base] - ta.level)
+                      fz[ta.mask(time)] - ta.level)
 
     def tared(self, trial_id: str, /) -> tuple[np.ndarray, np.ndarray]:
         """The whole recording's ``(time - impact, Fz - tare)``, s and N (figures, logs)."""

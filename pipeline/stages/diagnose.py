@@ -64,14 +64,16 @@ def _record(baseline: str) -> str:
 
 
 def _ident_test(f: h5py.File, identify: IdentifyConfig) -> str:
-    """The identification test identify recorded, else ``identify.identification_test``."""
-    rec = arc.stage_record(f, "identify_linear")
-    if rec and "config" in rec:
-        try:
-            return str(json.loads(rec["config"])["identification_test"])
-        except (KeyError, ValueError, TypeError):
-            pass
-    return identify.identification_test
+    """The identification test identify recorded, else ``identify.identification_test``.
+
+    Raises
+    ------
+    ArchiveError
+        If identify's record exists but its config is not valid.
+    """
+    if arc.stage_record(f, _common.identify_record("linear")) is None:
+        return identify.identification_test
+    return _common.ArchiveView(f).identify_config("linear").identification_test
 
 
 def inputs(f: h5py.File, /, *, identify: IdentifyConfig | None = None) -> list[str]:
@@ -182,9 +184,10 @@ def load_problem(f: h5py.File, /, *, config: DiagnoseConfig, identify: IdentifyC
     view = _common.ArchiveView(f)
     ctx = context(view, identify=identify, dt=config.dt)
     test = _ident_test(f, identify)
-    rep_id = view.representative(test)
     rp = f"tests/{test}/represent"
-    dist = arc.read_dict(f[rp]).get("distances") or {}
+    represented = view.represent(test)
+    rep_id = str(represented["representative"])
+    dist = represented.get("distances") or {}
     trials, rates, excluded = [], {}, []
     for tid in view.accepted():
         try:

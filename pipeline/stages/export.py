@@ -225,23 +225,35 @@ def augmented_curves(f: h5py.File, /) -> dict[str, list[dict[str, Any]]]:
     return out
 
 
+def _model_channels(log: mcaplog.McapLog, model: str) -> tuple[str, str]:
+    """Declare ``/model/<model>`` and ``/residual/<model>``; return the two topics."""
+    topic, rtopic = f"/model/{model}", f"/residual/{model}"
+    log.channel(topic, schema="pipeline.ModelSample")
+    log.channel(rtopic, schema="pipeline.Residual")
+    return topic, rtopic
+
+
+def _residual(tid: str, test: str, model: str, t_since_impact: float, measured: float,
+              simulated: float) -> dict[str, Any]:
+    """One ``pipeline.Residual`` message (measured tared force minus the model's, N)."""
+    return {"trial_id": tid, "test": test, "model": model,
+            "t_since_impact": float(t_since_impact), "measured": float(measured),
+            "simulated": float(simulated), "residual": float(measured - simulated)}
+
+
 def _write_augmented(log: mcaplog.McapLog, trial: Any, origin: float, test: str,
                      impact: float, curves: list[dict[str, Any]]) -> set[str]:
     written = set()
     for c in curves:
         model = c["model"]
-        topic, rtopic = f"/model/{model}", f"/residual/{model}"
-        log.channel(topic, schema="pipeline.ModelSample")
-        log.channel(rtopic, schema="pipeline.Residual")
+        topic, rtopic = _model_channels(log, model)
         for ts, aug, meas in zip(c["t"], c["augmented"], c["measured"]):
             t_ns = mcaplog.seconds_to_ns(origin + impact + ts)
             log.write(topic, log_time_ns=t_ns, message={
                 "trial_id": trial.trial_id, "test": test, "model": model,
                 "t_since_impact": float(ts), "plate_force": float(aug), "child_force": None})
-            log.write(rtopic, log_time_ns=t_ns, message={
-                "trial_id": trial.trial_id, "test": test, "model": model,
-                "t_since_impact": float(ts), "measured": float(meas),
-                "simulated": float(aug), "residual": float(meas - aug)})
+            log.write(rtopic, log_time_ns=t_ns,
+                      message=_residual(trial.trial_id, test, model, ts, meas, aug))
         written.add(model)
     return written
 
@@ -347,6 +359,7 @@ def _write_models(view: ArchiveView, log: mcaplog.McapLog, tid: str, origin: flo
     f = view.f
     impact = view.impact_time_s(tid)
     height = view.drop_height_m(tid)
+    t_rel, tared = view.tared(tid)  # the measured side of every model's residual
     written = set()
     for model, group in models:
         hist = stored_history(f, model_group=group, model=model, test=test)
@@ -355,24 +368,19 @@ def _write_models(view: ArchiveView, log: mcaplog.McapLog, tid: str, origin: flo
         if hist is None:
             continue
         written.add(model)
-        topic, rtopic = f"/model/{model}", f"/residual/{model}"
-        log.channel(topic, schema="pipeline.ModelSample")
-        log.channel(rtopic, schema="pipeline.Residual")
+        topic, rtopic = _model_channels(log, model)
         child = hist.get("child_force")
         for i, ts in enumerate(hist["t"]):
             log.write(topic, log_time_ns=mcaplog.seconds_to_ns(origin + impact + ts), message={
                 "trial_id": tid, "test": test, "model": model,
                 "t_since_impact": float(ts), "plate_force": float(hist["plate_force"][i]),
                 "child_force": None if child is None else float(child[i])})
-        t_rel, tared = view.tared(tid)
         keep = (t_rel >= hist["t"][0]) & (t_rel <= hist["t"][-1])
         sim = np.interp(t_rel[keep], hist["t"], hist["plate_force"])
         t_abs = view.trial(tid).plate.time[keep]
         for tr, m, s, tabs in zip(t_rel[keep], tared[keep], sim, t_abs):
-            log.write(rtopic, log_time_ns=mcaplog.seconds_to_ns(origin + tabs), message={
-                "trial_id": tid, "test": test, "model": model,
-                "t_since_impact": float(tr), "measured": float(m), "simulated": float(s),
-                "residual": float(m - s)})
+            log.write(rtopic, log_time_ns=mcaplog.seconds_to_ns(origin + tabs),
+                      message=_residual(tid, test, model, tr, m, s))
     return written
 
 
@@ -384,19 +392,8 @@ def summary(out: str | Path, /) -> dict[str, Any]:
     InputError
         If the file is not a readable MCAP file.
     """
-    from mcap.reader import make_reader
-
-    from ..errors import InputError
-
     out = Path(out)
-    try:
-        with open(out, "rb") as fh:
-            reader = make_reader(fh)
-            s = reader.get_summary()
-            counts = {s.channels[cid].topic: n
-                      for cid, n in s.statistics.channel_message_counts.items()}
-    except (OSError, AttributeError) as exc:
-        raise InputError(f"not a readable MCAP file: {exc}", file=str(out)) from None
+    counts = mcaplog.message_counts(out)
     meta = mcaplog.read_metadata(out).get("pipeline", {})
     return {"out": str(out), "input_hash": meta.get("input_hash"), "messages": counts}
 

@@ -4,7 +4,7 @@ Modules, by topic:
 
 * :mod:`.space`: parameter spaces (search coordinates to SI), grid axes, bounds;
 * :mod:`.search`: the exhaustive grid, the population (global) search, the local
-  refinement, and :func:`local_map` (the reference mapper);
+  refinement (mapped in this process by default: :data:`pipeline.parallel.INPROCESS`);
 * :mod:`.cost`: eq. 7 on the batched kernel (:class:`KernelCost`), on already tared
   measured samples (the tare is the archive view's);
 * :mod:`.uncertainty`: the spread of repetitions and a local (Hessian) covariance;
@@ -25,7 +25,7 @@ from .problem import (CURVE_STEP_S, DE_TOL, MODELS, SIM_DURATION_S, BilinearRepe
                       fitted_curve, identify_problem, linear_axes, make_body, make_plate,
                       refine_both, relative_maxima)
 from .search import (Evaluator, GridChunk, GridResult, Mapper, PopulationRun, RefineResult,
-                     chunk_bounds, grid_points, grid_search, local_map, population_search,
+                     chunk_bounds, grid_points, grid_search, population_search,
                      refine)
 from .space import (BILINEAR_NAMES, LINEAR_NAMES, ParameterSpace, at_bounds, bilinear_space,
                     grid_axis, linear_space, modal_to_physical, space_of)
@@ -38,7 +38,7 @@ __all__ = [
     "LINEAR_NAMES", "BILINEAR_NAMES", "ParameterSpace", "modal_to_physical", "linear_space",
     "bilinear_space", "space_of", "grid_axis", "at_bounds",
     # search
-    "Evaluator", "Mapper", "local_map", "chunk_bounds", "grid_points", "GridChunk",
+    "Evaluator", "Mapper", "chunk_bounds", "grid_points", "GridChunk",
     "GridResult", "grid_search", "RefineResult", "refine", "PopulationRun",
     "population_search",
     # uncertainty

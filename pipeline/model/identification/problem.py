@@ -32,9 +32,9 @@ import numpy as np
 
 from ...config import IdentifyConfig
 from ...errors import ModelError
+from ...parallel import INPROCESS
 from .cost import KernelCost, scalar_cost
-from .search import (Mapper, PopulationRun, RefineResult, grid_search, local_map,
-                     population_search, refine)
+from .search import (Mapper, PopulationRun, RefineResult, grid_search, population_search, refine)
 from .space import ParameterSpace, at_bounds, grid_axis, space_of
 from .uncertainty import local_curvature, spread
 
@@ -283,7 +283,7 @@ def fitted_curve(model: str, si: Mapping[str, float], surface: Mapping[str, floa
 
 # --------------------------------------------------------------------------- the solution
 def identify_problem(problem: Problem, /, *, config: IdentifyConfig, model: str,
-                     mapper: Mapper = local_map) -> dict[str, Any]:
+                     mapper: Mapper = INPROCESS) -> dict[str, Any]:
     """Run the identification of ``model`` on a problem; return the result dict.
 
     Parameters
@@ -292,7 +292,7 @@ def identify_problem(problem: Problem, /, *, config: IdentifyConfig, model: str,
     config : IdentifyConfig, keyword-only
     model : {'linear', 'bilinear'}, keyword-only
     mapper : keyword-only
-        Runs the units of work (:func:`local_map` or a :class:`pipeline.parallel.Mapper`);
+        Runs the units of work (a :class:`pipeline.parallel.Mapper`; default in this process);
         the result does not depend on it.
 
     Returns

@@ -10,8 +10,9 @@ single-machine runs provably identical: both evaluate exactly the same chunks of
 sets (:func:`chunk_bounds`) and reduce them in the same order.
 
 A *mapper* ``mapper(fn, items) -> list`` runs ``fn`` over ``items`` and returns the results
-in order: :func:`local_map` here, or a :class:`pipeline.parallel.Mapper` (in-process, a
-process pool or dask) from the identify stage.
+in order: a :class:`pipeline.parallel.Mapper` (by default
+:data:`pipeline.parallel.INPROCESS`; a process pool or dask from the identify stage), or
+any callable of that form.
 """
 
 from __future__ import annotations
@@ -22,15 +23,11 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from ...errors import ModelError
+from ...parallel import INPROCESS
 from .space import ParameterSpace
 
 Evaluator = Callable[[Mapping[str, np.ndarray]], np.ndarray]
 Mapper = Callable[[Callable[[Any], Any], Sequence[Any]], list]
-
-
-def local_map(fn: Callable[[Any], Any], items: Sequence[Any], /) -> list:
-    """Run ``fn`` over ``items`` in this process, in order (the reference mapper)."""
-    return [fn(item) for item in items]
 
 
 # --------------------------------------------------------------------------- grids
@@ -88,7 +85,7 @@ class GridResult:
 
 
 def grid_search(space: ParameterSpace, axes: Sequence[np.ndarray], evaluate: Evaluator, /,
-                *, chunk: int, mapper: Mapper = local_map) -> GridResult:
+                *, chunk: int, mapper: Mapper = INPROCESS) -> GridResult:
     """Evaluate every point of the grid ``axes`` (exhaustive search).
 
     Parameters
@@ -103,7 +100,7 @@ def grid_search(space: ParameterSpace, axes: Sequence[np.ndarray], evaluate: Eva
         Sets per unit of work (``[identify] chunk_size``); the same chunks are evaluated
         whatever the mapper.
     mapper : Mapper, keyword-only
-        How the chunks are run (:func:`local_map` or a distributed one).
+        How the chunks are run (default: in this process; or a distributed one).
 
     Returns
     -------
@@ -260,11 +257,11 @@ def _run_population(run: PopulationRun) -> dict[str, Any]:
 def population_search(space: ParameterSpace, evaluate: Evaluator, /, *,
                       seeds: Sequence[int], popsize: int, maxiter: int,
                       tol: float, init_points: Sequence[Sequence[float]] = (),
-                      mapper: Mapper = local_map) -> list[dict[str, Any]]:
+                      mapper: Mapper = INPROCESS) -> list[dict[str, Any]]:
     """Independent differential-evolution restarts, one per seed (global search).
 
     Each restart is a deterministic unit of work (its seed fixes every random draw), so a
-    distributed mapper returns exactly what :func:`local_map` returns. Agreement of the
+    distributed mapper returns exactly what the in-process one returns. Agreement of the
     restarts' best costs and parameters is the evidence that the optimum is global.
 
     Parameters
