@@ -9,7 +9,7 @@ OUT ?= out
 export PIPELINE_PROGRESS ?= 1
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.venv/numba-cache
 
-.PHONY: all setup test run bench sample-data check-diagnosis clean help verify
+.PHONY: all setup test run bench sample-data check-diagnosis clean help verify fuzz
 
 all: run
 
@@ -18,6 +18,7 @@ help:
 	@echo "make test   - set up and run the tests"
 	@echo "make bench  - run the benchmarks, print JSON"
 	@echo "make check-diagnosis - injection-recovery proof of pipeline diagnose (~30 min)"
+	@echo "make fuzz   - malformed-input corpus (2000 damaged C3Ds + broken sessions) through pipeline ingest; JSON summary"
 	@echo "make run SESSION=path OUT=path [CONFIG=file] - any session; make stage-<name> - one stage"
 	@echo "make verify - re-derive $(OUT)/archive.h5 from the raw inputs and compare"
 
@@ -42,6 +43,11 @@ sample-data: $(STAMP)
 # null case, pairs): prints the confusion matrix and the accuracies.
 check-diagnosis: $(STAMP)
 	PIPELINE_PROGRESS=0 $(BIN)/pipeline diagnose-check --seeds 3 --strengths weak,clear --jobs 2
+
+# Malformed-input corpus (issue 12): damaged C3Ds mixed with good trials and broken session
+# folders through `pipeline ingest`; prints a JSON summary, exits 1 on any violation.
+fuzz: $(STAMP)
+	@$(BIN)/python tests/corpus.py --cases 2000 --out $(OUT)/fuzz
 
 clean:
 	rm -rf $(OUT)

@@ -51,6 +51,26 @@ class IngestConfig:
     saturation_min_ratio: float = 50.0
     """A pinned run counts as clipping only if its distance from the channel's median is
     this many robust noise standard deviations (so quiet channels at a few LSB never do)."""
+    read_timeout_s: float = 60.0
+    """Longest time reading one file may take, in s. Files are parsed in an isolated worker
+    process (pipeline.io.isolated); past this the worker is stopped and the trial fails
+    with 'reader_timeout' (a damaged C3D can make the native parser loop)."""
+    read_memory_mb: int = 4096
+    """Address-space cap of that worker process, in MiB (2**20 bytes). A runaway
+    allocation on a damaged file then fails the trial ('reader_out_of_memory' or
+    'reader_crashed') instead of exhausting the machine. It counts virtual memory, of
+    which the interpreter and libraries take a few hundred MiB: raise it for files whose
+    decoded data approach it."""
+
+    def __post_init__(self) -> None:
+        t = self.read_timeout_s
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t < float("inf"):
+            raise ConfigError(f"read_timeout_s must be a positive number of seconds, got "
+                              f"{self.read_timeout_s!r}", field="ingest.read_timeout_s")
+        if isinstance(self.read_memory_mb, bool) or not isinstance(self.read_memory_mb, int) \
+                or self.read_memory_mb <= 0:
+            raise ConfigError(f"read_memory_mb must be a positive whole number of MiB, got "
+                              f"{self.read_memory_mb!r}", field="ingest.read_memory_mb")
 
 
 @dataclass(frozen=True)
@@ -87,7 +107,16 @@ class ScreenConfig:
     """Plate limb evidence: COP farther than this from the head's COP, in m."""
     limb_plate_rule: str = "both"
     """When the plate alone rejects for limb contact: 'both' (second rise and COP jump),
-    'either', or 'none' (markers only). Markers touching the plate always reject."""
+    'either', or 'none' (markers only). Markers touching the plate always reject. For a
+    plate-only trial (see ``require_markers``) on a plate without COP channels, 'both'
+    means the second rise alone, the only evidence there is."""
+    require_markers: bool = True
+    """A trial without motion capture is 'cannot_judge' (reason ``missing_markers``): the
+    paper's screen needs the head-torso angle. False accepts such plate-only trials, with
+    the reason 'angle not judged: no markers; limb contact judged from the plate alone'
+    recorded, the angle NaN and limb contact judged from the plate (second rise, COP
+    jump) under ``limb_plate_rule``. Trials that have motion capture but lack some
+    markers are still 'cannot_judge'."""
 
 
 @dataclass(frozen=True)
@@ -109,6 +138,21 @@ class PeaksConfig:
     """Re-samplings of the fitted pulse used for the polynomial estimate's spread."""
     seed: int = 2017
     """Seed of that parametric bootstrap."""
+    agreement_k: float = 3.0
+    """An estimate is flagged as not trusted (with the reason, and left out of the Table 1
+    means) when it lies more than this many combined standard deviations (its own and the
+    baseline noise) below the sampled maximum, or, where the samples resolve the peak,
+    above it by more than the sampling can hide plus as many deviations."""
+    resolved_frac: float = 0.15
+    """The samples resolve the peak when twice the parabolic excess of the largest sample
+    over its neighbours, ``(2 F_B - F_(B-1) - F_(B+1)) / 4``, is at most this fraction of
+    F_B (for the factory's 5 ms drops: 0.11-0.13 at 2 kHz, 0.23-0.36 at 1 kHz, where the
+    true peak exceeded F_B by up to 0.67 and 1.0 times that bound); only then is an
+    estimate above the sampled maximum checked."""
+    pulse_min_samples: int = 4
+    """Fewest samples strictly between A and D for the pulse fit's peak to be trusted: the
+    body pulse has 4 parameters (onset, amplitude, frequency, damping). At 100 Hz a 5 ms
+    pulse has 0-1 such samples: its fitted peak is reported but flagged as not trusted."""
 
 
 @dataclass(frozen=True)

@@ -64,8 +64,14 @@ def make_drop_c3d(path: str | Path, /, *, duration_s: float = 1.0, point_rate: f
                   empty_units: bool = False,
                   plate_channels: Sequence[int] | None = None,
                   degenerate_corners: bool = False, action_convention: bool = False,
-                  plate_type_written: int | None = None) -> dict[str, Any]:
+                  plate_type_written: int | None = None, lab_up: str = "z",
+                  kistler_ab_mm: tuple[float, float] = (120.0, 200.0)) -> dict[str, Any]:
     """Write a drop-like C3D to ``path`` and return the truth.
+
+    ``plate_type`` 1 writes Fx Fy Fz, the COP (plate axes, mm) and Tz; 3 writes the eight
+    Kistler channels for sensor offsets ``kistler_ab_mm`` (ORIGIN = a, b, -40 mm).
+    ``lab_up='y'`` writes every coordinate in a y-up lab (file x = lab x, file y = up,
+    file z = -lab y); the truth stays in the z-up lab.
 
     Returns
     -------
@@ -104,6 +110,34 @@ def make_drop_c3d(path: str | Path, /, *, duration_s: float = 1.0, point_rate: f
     if action_convention:  # Vicon Workstation / AMTI: the force on the plate, not on the body
         six = -six
     units = ["N", "N", "N"] + [moment_units] * 3
+    if plate_type in (1, 3):
+        assert not (shuffle_channels or second_plate or empty_units), "not for TYPE 1/3"
+        f_rec, m_rec = six[:, :3], six[:, 3:6] / mm_factor  # N, N*m about the sensor origin
+        if plate_type == 3:
+            a, b = np.asarray(kistler_ab_mm) * 1e-3
+            fx, fy, fzs = f_rec[:, 0], f_rec[:, 1], f_rec[:, 2] / 4
+            p_, q_ = m_rec[:, 0] / (4 * b), m_rec[:, 1] / (4 * a)
+            mz = m_rec[:, 2]
+            sig8 = [fx / 2 - mz / (2 * b), fx / 2 + mz / (2 * b), fy / 2, fy / 2,
+                    fzs + p_ - q_, fzs + p_ + q_, fzs - p_ + q_, fzs - p_ - q_]
+            names8 = ["Fx12", "Fx34", "Fy14", "Fy23", "Fz1", "Fz2", "Fz3", "Fz4"]
+            origin_mm = (kistler_ab_mm[0], kistler_ab_mm[1], -abs(origin_mm[2]))
+            signals, channels, chan_units = sig8, names8, ["N"] * 8
+        else:
+            # the COP at the surface, plate axes from the plate centre; no free moment
+            m_s = m_rec + np.cross(o, f_rec)  # moment about the surface centre
+            with np.errstate(divide="ignore", invalid="ignore"):
+                px = np.where(np.abs(f_rec[:, 2]) > 1e-9, -m_s[:, 1] / f_rec[:, 2], 0.0)
+                py = np.where(np.abs(f_rec[:, 2]) > 1e-9, m_s[:, 0] / f_rec[:, 2], 0.0)
+            signals = [f_rec[:, 0], f_rec[:, 1], f_rec[:, 2], px * 1e3, py * 1e3,
+                       np.zeros(len(px))]
+            channels = ["Fx1", "Fy1", "Fz1", "Px1", "Py1", "Tz1"]
+            chan_units = ["N", "N", "N", "mm", "mm", "Nmm"]
+        plate_ch = list(range(1, len(signals) + 1))
+        for k in range(n_emg):
+            channels.append(f"EMG{k + 1}")
+            chan_units.append("V")
+            signals.append(rng.normal(0, 1e-3, n_an))
     if plate_type == 4:
         cal = np.asarray(cal_matrix if cal_matrix is not None else default_cal(), float)
         six = six @ np.linalg.inv(cal).T  # volts such that CAL @ v = (F, M)
@@ -111,11 +145,11 @@ def make_drop_c3d(path: str | Path, /, *, duration_s: float = 1.0, point_rate: f
     if empty_units:
         units = [""] * 6
     names = ["Fx1", "Fy1", "Fz1", "Mx1", "My1", "Mz1"]
-    channels = [analog_prefix + n for n in names]
-    chan_units = list(units)
-    signals = [six[:, k] for k in range(6)]
-    plate_ch = list(range(1, 7))
-    if shuffle_channels:  # EMG first, then the plate in a scrambled order
+    if plate_type in (1, 3):
+        pass
+    elif shuffle_channels:  # EMG first, then the plate in a scrambled order
+        channels = [analog_prefix + n for n in names]
+        signals = [six[:, k] for k in range(6)]
         perm = [3, 0, 5, 1, 4, 2]
         emg = [rng.normal(0, 1e-3, n_an) for _ in range(n_emg)]
         channels = [f"EMG{k + 1}" for k in range(n_emg)] + [channels[p] for p in perm]
@@ -123,6 +157,10 @@ def make_drop_c3d(path: str | Path, /, *, duration_s: float = 1.0, point_rate: f
         signals = emg + [signals[p] for p in perm]
         plate_ch = [n_emg + 1 + perm.index(k) for k in range(6)]
     else:
+        channels = [analog_prefix + n for n in names]
+        chan_units = list(units)
+        signals = [six[:, k] for k in range(6)]
+        plate_ch = list(range(1, 7))
         for k in range(n_emg):
             channels.append(f"EMG{k + 1}")
             chan_units.append("V")
@@ -160,9 +198,11 @@ def make_drop_c3d(path: str | Path, /, *, duration_s: float = 1.0, point_rate: f
         labels.append(subject_prefix + "LFHD")
         pts_list.append(markers["LFHD"] + 0.001)
         markers["LFHD_2"] = markers["LFHD"] + 0.001
+    # a y-up lab writes (x, y, z)_file = (x, z, -y)_lab
+    to_file = {"z": np.eye(3), "y": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])}[lab_up]
     pts = np.ones((4, len(labels), n_frames))
     for j, xyz in enumerate(pts_list):
-        pts[:3, j, :] = xyz.T / lf
+        pts[:3, j, :] = (xyz @ to_file.T).T / lf
     for name, f0, nf in marker_gaps:
         j = MARKERS.index(name)
         pts[:3, j, f0:f0 + nf] = np.nan if gap_style == "nan" else 0.0
@@ -194,10 +234,14 @@ def make_drop_c3d(path: str | Path, /, *, duration_s: float = 1.0, point_rate: f
                     [float(plate_type_written or plate_type)] * n_plates)
     if degenerate_corners:  # some writers leave CORNERS all zero
         corners = np.zeros_like(corners)
+    corners = np.einsum("ij,jkp->ikp", to_file, corners)
     c.add_parameter("FORCE_PLATFORM", "CORNERS", corners * (1e-3 / lf))
     c.add_parameter("FORCE_PLATFORM", "ORIGIN",
                     np.tile(np.asarray(origin_mm, float)[:, None] * (1e-3 / lf), (1, n_plates)))
     c.add_parameter("FORCE_PLATFORM", "CHANNEL", chan)
+    for name in ("USED", "TYPE", "CHANNEL"):  # integers, as real writers store them
+        P["FORCE_PLATFORM"][name]["type"] = 2  # ezc3d INT
+        P["FORCE_PLATFORM"][name]["value"] = np.asarray(P["FORCE_PLATFORM"][name]["value"]).astype(int)
     if plate_type == 4:
         cal = np.asarray(cal_matrix if cal_matrix is not None else default_cal(), float)
         c.add_parameter("FORCE_PLATFORM", "CAL_MATRIX", np.stack([cal] * n_plates, axis=2))
@@ -358,3 +402,39 @@ def write_opensim_grf(path: str | Path, truth: dict[str, Any], /) -> np.ndarray:
         rows.append(",".join(f"{x:.9g}" for x in (t[i], *v, *p, 0.0, 0.0, 0.0)))
     Path(path).write_text("\n".join(rows) + "\n")
     return d
+
+
+def make_plate_only_c3d(path: str | Path, /, *, point_rate_zero: bool = True,
+                        **kw: Any) -> dict[str, Any]:
+    """A drop C3D without points (plate and analog only), as some plate software writes.
+
+    Written as :func:`make_drop_c3d`, then rewritten byte by byte: POINT:USED 0, the
+    header's point count 0, the data frames without their point values and, with
+    ``point_rate_zero``, POINT:RATE and the header's frame rate 0 (the analog rate stays
+    in ANALOG:RATE). The truth's ``markers`` is removed.
+    """
+    import struct
+
+    from pipeline.io.c3d_layout import scan
+
+    truth = make_drop_c3d(path, **kw)
+    lay = scan(path)
+    raw = bytearray(Path(path).read_bytes())
+    start = (lay.data_block - 1) * 512
+    per_frame = lay.frame_bytes() // 4
+    n = truth["n_frames"]
+    data = np.frombuffer(bytes(raw[start:start + n * per_frame * 4]), "<f4").reshape(n, -1)
+    data = data[:, 4 * lay.n_points:]  # keep the analog samples of every frame
+    used = lay.parameters[("POINT", "USED")]
+    raw[used.offset:used.offset + 2] = struct.pack("<h", 0)
+    raw[2:4] = struct.pack("<H", 0)
+    if point_rate_zero:
+        rate = lay.parameters[("POINT", "RATE")]
+        raw[rate.offset:rate.offset + 4] = struct.pack("<f", 0.0)
+        raw[20:24] = struct.pack("<f", 0.0)
+    out = bytes(raw[:start]) + data.astype("<f4").tobytes()
+    out += b"\0" * (-len(out) % 512)
+    Path(path).write_bytes(out)
+    truth = dict(truth)
+    truth.pop("markers")
+    return truth

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import struct
+
 import ezc3d
 import numpy as np
 import pytest
@@ -127,9 +129,9 @@ def test_cop_threshold(tmp_path):
 
 
 def test_unsupported_type_is_a_plate_error(tmp_path):
-    rec, _, _ = _read(tmp_path, plate_type_written=3)
-    with pytest.raises(InputError, match=r"plate 1: FORCE_PLATFORM:TYPE 3 is not supported "
-                       r"\(supported: 2, 4\)"):
+    rec, _, _ = _read(tmp_path, plate_type_written=5)
+    with pytest.raises(InputError, match=r"plate 1: FORCE_PLATFORM:TYPE 5 is not supported "
+                       r"\(supported: 1, 2, 3, 4\)"):
         rec.plate(0)
     assert rec.markers is not None  # the rest of the file still reads
 
@@ -156,3 +158,202 @@ def test_second_plate_missing_channels_keeps_first(tmp_path):
 def test_type4_identity_cal_passes_values_through(tmp_path):
     rec, truth, _ = _read(tmp_path, plate_type=4, cal_matrix=np.eye(6))
     _check_plate(rec, truth)
+
+
+# ----------------------------------------------------------------- issue 12: every plate type
+def _ezc3d_plate(p):
+    return ezc3d.c3d(str(p), extract_forceplat_data=True)["data"]["platform"][0]
+
+
+@pytest.mark.parametrize("plate_type", [1, 3])
+def test_type1_and_type3_match_truth_and_ezc3d(tmp_path, plate_type):
+    rec, truth, p = _read(tmp_path, plate_type=plate_type, fx_n=40.0)
+    ts = _check_plate(rec, truth, cop_tol=1e-5)
+    assert rec.info["plates"][0]["type"] == plate_type
+    # ezc3d's own extraction (independent C++): file axes, mm, the recorded sign (the
+    # factory writes the Vicon convention, Fz negative under load)
+    ref = _ezc3d_plate(p)
+    rot = np.asarray(rec.info["plates"][0]["rotation"])
+    assert_allclose(np.column_stack([ts["Fx"], ts["Fy"], ts["Fz"]]).T, ref["force"],
+                    atol=TOL_N)
+    loaded = truth["fz"] > 20
+    assert_allclose(ts["COPx"][loaded] * 1e3, ref["center_of_pressure"][0][loaded], atol=1e-2)
+    assert_allclose(ts["COPy"][loaded] * 1e3, ref["center_of_pressure"][1][loaded], atol=1e-2)
+    assert_allclose(rot @ rot.T, np.eye(3), atol=1e-12)
+
+
+def test_type3_origin_gives_sensor_offsets_and_surface_depth(tmp_path):
+    # a and b set the moment arms: other offsets written -> the same truth recovered
+    rec, truth, _ = _read(tmp_path, plate_type=3, kistler_ab_mm=(210.0, 350.0),
+                          cop_offset_m=(0.15, -0.2), fx_n=60.0)
+    _check_plate(rec, truth, cop_tol=1e-5)
+    assert_allclose(rec.info["plates"][0]["origin_m"], [0.0, 0.0, -0.04], atol=1e-9)
+
+
+def test_type3_unitless_channels_are_taken_as_newtons_with_a_warning(tmp_path):
+    p = tmp_path / "t.c3d"
+    truth = make_drop_c3d(p, plate_type=3, noise_n=0.0)
+    c = ezc3d.c3d(str(p))
+    units = list(c["parameters"]["ANALOG"]["UNITS"]["value"])
+    c["parameters"]["ANALOG"]["UNITS"]["value"] = ["ADC"] * 8 + units[8:]
+    c.write(str(p))
+    rec = read_c3d(p)
+    _check_plate(rec, truth, cop_tol=1e-5)
+    assert any("unit 'ADC': its values (after ANALOG:SCALE) are taken as N" in w
+               for w in rec.info["plates"][0]["warnings"])
+
+
+def test_unknown_plate_unit_names_the_channel(tmp_path):
+    p = tmp_path / "t.c3d"
+    make_drop_c3d(p, noise_n=0.0)
+    c = ezc3d.c3d(str(p))
+    units = list(c["parameters"]["ANALOG"]["UNITS"]["value"])
+    c["parameters"]["ANALOG"]["UNITS"]["value"] = ["lbf"] + units[1:]
+    c.write(str(p))
+    with pytest.raises(InputError, match=r"field FORCE_PLATFORM plate 1 channel Fx1 "
+                       r"\(ANALOG:UNITS\): force unit 'lbf' not understood \(expected N"):
+        read_c3d(p).plate(0)
+
+
+# ----------------------------------------------------------------- issue 12: the lab frame
+def test_y_up_lab_is_found_from_the_plate_geometry(tmp_path):
+    rec, truth, p = _read(tmp_path, lab_up="y")
+    _check_plate(rec, truth)
+    assert rec.info["lab_vertical"] == "y"
+    assert any("the lab's vertical is the file's +Y axis" in w for w in rec.info["warnings"])
+    assert any("lab frame: the file's Y axis is up" in a for a in rec.info["applied"])
+    # markers and plate turned together: the head sits over the COP, above the plate
+    assert_allclose(rec.markers["LFHD"], truth["markers"]["LFHD"], atol=1e-6)
+    declared = read_c3d(p, lab_vertical_axis="y")
+    assert_allclose(declared.plate(0)["Fz"], rec.plate(0)["Fz"], atol=1e-12)
+    assert not any("+Y axis" in w for w in declared.info["warnings"])
+
+
+def test_wrong_declared_vertical_fails_naming_the_axis_and_the_fix(tmp_path):
+    _, _, p = _read(tmp_path, lab_up="y", peak_n=600.0)
+    rec = read_c3d(p, lab_vertical_axis="z")
+    with pytest.raises(InputError, match=r"plate 1: the horizontal force Fy \(the file's "
+                       r"[+-]Y axis\) peaks at 600.0 N, above the vertical Fz's .* N.*set "
+                       r"\[lab\] vertical_axis = 'y'"):
+        rec.plate(0)
+    assert rec.markers is not None
+
+
+def test_bad_lab_vertical_axis_is_refused():
+    from pipeline.io.labframe import lab_rotation
+
+    with pytest.raises(InputError, match=r"lab vertical_axis must be one of x, -x, y, -y, z, "
+                       r"-z; got 'up'"):
+        lab_rotation("up")
+
+
+# ----------------------------------------------------------------- issue 12: C3D edge cases
+@pytest.mark.parametrize("rate_zero", [True, False])
+def test_plate_only_file(tmp_path, rate_zero):
+    from c3d_factory import make_plate_only_c3d
+
+    p = tmp_path / "po.c3d"
+    truth = make_plate_only_c3d(p, point_rate_zero=rate_zero, noise_n=0.0)
+    rec = read_c3d(p)
+    assert rec.markers is None and rec.info["n_markers"] == 0
+    _check_plate(rec, truth)
+    assert rec.plate(0).rate == 1000.0 and rec.info["start_time_s"] == 0.0
+
+
+def _patched(src, dst, **byte_edits):
+    raw = bytearray(src.read_bytes())
+    for off, val in byte_edits.values():
+        raw[off:off + len(val)] = val
+    dst.write_bytes(raw)
+    return dst
+
+
+def test_header_frame_word_disagreeing_with_point_frames(tmp_path):
+    _, truth, p = _read(tmp_path)
+    q = _patched(p, tmp_path / "q.c3d", last=(8, (150).to_bytes(2, "little")))
+    rec = read_c3d(q)
+    assert rec.markers.n == truth["n_frames"] == 100
+    assert any("frame words give 150 frames, POINT:FRAMES 100: read 100" in w
+               for w in rec.info["warnings"])
+
+
+def test_cut_file_is_truncated_before_the_parser_sees_it(tmp_path):
+    _, _, p = _read(tmp_path)
+    q = tmp_path / "cut.c3d"
+    q.write_bytes(p.read_bytes()[:-20000])
+    with pytest.raises(InputError, match=r"truncated C3D: POINT:FRAMES promises 100 frames, "
+                       r"the file holds data for \d+"):
+        read_c3d(q)
+
+
+def test_sgi_processor_is_refused_by_name(tmp_path):
+    _, _, p = _read(tmp_path)
+    raw = p.read_bytes()
+    proc = (raw[0] - 1) * 512 + 3
+    q = _patched(p, tmp_path / "sgi.c3d", proc=(proc, bytes([86])))
+    with pytest.raises(InputError, match=r"SGI/MIPS \(big-endian\) processor format .*"
+                       "cannot read; convert it"):
+        read_c3d(q)
+    q = _patched(p, tmp_path / "odd.c3d", proc=(proc, bytes([99])))
+    with pytest.raises(InputError, match=r"the parameter section is malformed: its processor "
+                       r"byte is 99"):
+        read_c3d(q)
+
+
+# ----------------------------------------------------------------- issue 12: corpus findings
+def _byte_patch(p, dst, old: bytes, new: bytes):
+    raw = p.read_bytes()
+    assert raw.count(old) >= 1
+    dst.write_bytes(raw.replace(old, new, 1))
+    return dst
+
+
+def test_label_bytes_that_are_not_utf8_are_read_as_latin1(tmp_path):
+    _, truth, p = _read(tmp_path)
+    q = _byte_patch(p, tmp_path / "l.c3d", b"LFHD", b"L\xe9HD")
+    rec = read_c3d(q)
+    assert "L\u00e9HD" in rec.markers.data
+    assert_allclose(rec.markers["L\u00e9HD"], truth["markers"]["LFHD"], atol=1e-6)
+
+
+def test_label_with_a_slash_gets_a_storable_name(tmp_path):
+    _, truth, p = _read(tmp_path)
+    q = _byte_patch(p, tmp_path / "s.c3d", b"RFHD", b"R/HD")
+    rec = read_c3d(q)
+    assert "R_HD" in rec.markers.data and rec.info["renamed_markers"]["R_HD"] == "R/HD"
+
+
+def test_zero_analog_scale_is_a_plate_error(tmp_path):
+    p = tmp_path / "t.c3d"
+    make_drop_c3d(p, noise_n=0.0)
+    c = ezc3d.c3d(str(p))
+    scale = np.asarray(c["parameters"]["ANALOG"]["SCALE"]["value"], float)
+    scale[2] = 0.0
+    c["parameters"]["ANALOG"]["SCALE"]["value"] = scale
+    c.write(str(p))
+    with pytest.raises(InputError, match=r"plate 1: ANALOG:SCALE is 0 for analog channel\(s\) "
+                       r"3, so every sample of the plate's channels reads 0"):
+        read_c3d(p).plate(0)
+
+
+@pytest.mark.parametrize("what, edit, match", [
+    ("points", lambda raw, lay: (2, (0).to_bytes(2, "little")),
+     r"the header gives 0 points per frame, POINT:USED 10"),
+    ("storage", lambda raw, lay: (12, struct.pack("<f", 1.0)),
+     r"the header's scale \(1\) and POINT:SCALE \(-1\) disagree on the storage"),
+    ("analog word", lambda raw, lay: (4, (7).to_bytes(2, "little")),
+     r"the header gives 7 analog samples per frame, the parameters 80"),
+    ("data start", lambda raw, lay: (16, (lay.data_block + 1).to_bytes(2, "little")),
+     r"the header puts the data at block \d+, POINT:DATA_START at block \d+"),
+])
+def test_header_and_parameters_disagreeing_on_the_layout_is_refused(tmp_path, what, edit,
+                                                                     match):
+    # ezc3d would read a mix of the two: a 300 N drop came out as 32,746 N
+    from pipeline.io.c3d_layout import scan
+
+    _, _, p = _read(tmp_path)
+    raw = p.read_bytes()
+    off, val = edit(raw, scan(p))
+    q = _patched(p, tmp_path / "q.c3d", e=(off, val))
+    with pytest.raises(InputError, match=match):
+        read_c3d(q)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from pipeline.dsp.onset import find_onset
+from pipeline.dsp.onset import find_onset, foot_span
 from pipeline.dsp.phases import impact_phases
 from pipeline.errors import InputError
 
@@ -93,3 +93,21 @@ def test_onset_on_real_landing():
     assert_allclose(ph.tB, 2.166, atol=1e-9)  # SOURCES.md: peak 2766 N at t = 2.166 s
     assert_allclose(ph.FB, 2766.18042, rtol=1e-9)
     assert ph.iD == -1 and "no D" in ph.notes[0]  # a landing person never pulls the plate
+
+
+def test_onset_bound_follows_a_soft_foot_at_20khz():
+    """A quadratic foot at 20 kHz takes many samples to rise through the noise band: the
+    back-extrapolated t0 may lie further back than 2 samples (foot_span), and the exact
+    quadratic is recovered; the old 2-sample bound would have clipped it."""
+    dt = 5e-5
+    t = np.arange(4000) * dt
+    t0 = 0.1 + 0.3 * dt
+    f = np.where(t > t0, 2e6 * (t - t0) ** 2, 0.0)
+    f = np.minimum(f, 800.0)
+    f[np.searchsorted(t, 0.13):] = 0.0
+    f = f + np.random.default_rng(1).normal(0, 0.5, t.size) * (t < t0)
+    on = find_onset(t, f, edge_order=2, edge_samples=3)
+    assert t[on.index] - on.time > 2 * dt  # the contact lies more than 2 samples back
+    assert_allclose(on.time, t0, atol=0.5 * dt)
+    assert foot_span(np.array([2.0, 3.0]), dt, order=2) == pytest.approx(3 * 2.0 * dt)
+    assert foot_span(np.array([2.0, 1.0]), dt, order=2) == 0.0  # not rising: no span

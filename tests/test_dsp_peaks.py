@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from pipeline.dsp.peaks import PeakEstimate, poly_peak, poly_sampling_spread
+from pipeline.dsp.peaks import (PeakEstimate, check_estimate, poly_peak, poly_sampling_spread,
+                               sampled_peak_excess)
 from pipeline.dsp.phases import Phases
 from pipeline.dsp.pulse import pulse_model
 from pipeline.errors import InputError
@@ -68,3 +69,36 @@ def test_poly_estimate_converges_with_resolution_of_the_pulse():
     assert np.all(np.diff(errs) < 0)
     assert errs[-1] < 0.02
     assert errs[0] > 0.04  # at 1 kHz the paper's polynomial is off by several per cent
+
+
+def test_sampled_peak_excess_bounds_a_parabola_and_shrinks_with_the_rate():
+    """Closed form: samples of -a (t - tp)^2 at any phase; the vertex exceeds the largest
+    sample by at most (2 y_B - y_(B-1) - y_(B+1)) / 8, with equality at half an interval."""
+    for dt in (1e-3, 5e-5):
+        for ph in (0.0, 0.3, 0.5):
+            t = (np.arange(-5, 6) + ph) * dt
+            y = 100.0 - 4e6 * t ** 2
+            b = int(np.argmax(y))
+            exc = sampled_peak_excess(y, index=b)
+            assert 100.0 - y[b] <= exc + 1e-9
+            if ph == 0.5:
+                assert_allclose(100.0 - y[b], exc, rtol=1e-9)
+    # a 5 ms half-sine: ~5 % of the peak at 1 kHz, ~0.01 % at 20 kHz
+    for rate, frac in ((1000.0, 0.05), (20000.0, 1.3e-4)):
+        t = np.arange(0, 0.005, 1 / rate) + 0.5 / rate
+        y = np.sin(np.pi * t / 0.005)
+        assert sampled_peak_excess(y, index=int(np.argmax(y))) < frac
+    assert sampled_peak_excess(np.array([1.0, 0.5]), index=0) == np.inf
+
+
+def test_check_estimate_flags_what_the_samples_contradict():
+    kw = dict(name="poly", sampled_max=500.0, excess=2.0, noise_sigma=1.0, k=3.0)
+    assert check_estimate(499.0, 1.0, **kw) == (True, None)
+    ok, why = check_estimate(450.0, 5.0, **kw)  # 10 % low, 3 sigma = 15.3 N
+    assert not ok and why.startswith("poly: 10.0 % below the sampled maximum")
+    assert "more than 3 sigma = 15.3 N" in why
+    ok, why = check_estimate(530.0, 5.0, **kw)  # resolved (2 * 2 N <= 15 % of 500 N)
+    assert not ok and "above the sampled maximum" in why and "at most 4 N" in why
+    # where the samples do not resolve the peak, far above F_B is allowed
+    assert check_estimate(900.0, 5.0, **{**kw, "excess": 60.0})[0]
+    assert not check_estimate(float("nan"), 1.0, **kw)[0]

@@ -85,3 +85,31 @@ def test_pulse_fit_on_exact_coupled_2dof_drop():
         assert abs(pf.value - truth.peak_plate) < 5 * pf.sigma + 0.005 * truth.peak_plate
     assert np.max(np.abs(errs)) < 0.01
     assert np.max(np.abs(t0errs)) < 0.05  # a twentieth of a sample
+
+
+def test_pulse_fit_at_20khz_finds_a_plate_stiffer_than_its_datasheet():
+    """Known truth: the model itself with a 1500 Hz plate, sampled at 20 kHz; the datasheet
+    says 370 Hz. Where the rate can show it, the plate may go up to 10x the datasheet
+    (before issue 12 it was held to 555 Hz and the peak came out far too low)."""
+    dt = 5e-5
+    t = np.arange(4000) * dt
+    truth = dict(t0=0.1000123, amplitude=9000.0, freq_hz=400.0, zeta=0.1, plate_hz=1500.0,
+                 plate_zeta=0.03)
+    y, tf, fp = pulse_model(t, **truth, h=2.5e-6)
+    y = y + np.random.default_rng(5).normal(0, 1.0, t.size)
+    on = find_onset(t, y)
+    ph = impact_phases(t, y, onset=on)
+    pf = fit_pulse(t, y, phases=ph, level=on.level, noise_sigma=on.sigma, plate_hz=370.0,
+                   plate_zeta=0.01)
+    assert_allclose(pf.value, np.max(fp), rtol=0.003)
+    assert_allclose(pf.params["plate_hz"], 1500.0, rtol=0.02)
+    assert pf.params["h"] <= dt / 4 and pf.params["n_pulse"] == ph.iD - ph.iA - 1
+    # at 1 kHz the plate stays within 0.5-1.5x the datasheet (a quarter of the rate is
+    # below 1.5 x 370 Hz): the bounds there are as before
+    t1 = np.arange(300) * 1e-3
+    y1, _, _ = pulse_model(t1, t0=0.1504, amplitude=320.0, freq_hz=72.0, zeta=0.22,
+                           plate_hz=2000.0, plate_zeta=0.02)
+    on1 = find_onset(t1, y1 + np.random.default_rng(0).normal(0, 1e-3, t1.size))
+    pf1 = fit_pulse(t1, y1, phases=impact_phases(t1, y1, onset=on1), level=0.0,
+                    noise_sigma=1e-3, plate_hz=370.0, plate_zeta=0.01)
+    assert pf1.params["plate_hz"] <= 1.5 * 370.0 + 1e-9

@@ -133,6 +133,10 @@ BROAD_EXCEPT_ALLOWED = {
     "io/c3d.py",
     # one bad trial never stops the batch: recorded as a failed trial with its reason
     "stages/ingest.py",
+    # the reader worker process sends every exception of the reader back to the parent
+    # (where it is raised as is) instead of dying, and falls back to the error's text
+    # when the exception itself cannot be pickled
+    "io/isolated.py",
 }
 
 

@@ -204,8 +204,9 @@ def test_errors_name_what_is_missing(tmp_path, linear_archive):
     with pytest.raises(ConfigError, match="unknown scheduler 'cluster'"):
         idm.run(path, config=IdentifyConfig(**SMALL, repetitions=False), model="linear",
                 scheduler="cluster")
-    with pytest.raises(ArchiveError, match=r"no /tests/T04/represent \(run `pipeline "
-                                           r"represent` first\)"):
+    with pytest.raises(ArchiveError, match=r"identify: no accepted trial of test T04: the "
+                                           r"archive has no trials of test 'T04' \(check the "
+                                           r"manifest's test column\)"):
         idm.run(path, config=IdentifyConfig(identification_test="T04"), model="linear")
     with pytest.raises(ArchiveError, match="archive not found"):
         idm.run(tmp_path / "none.h5", model="linear")

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 
+import ezc3d
 import h5py
 import numpy as np
 import pytest
@@ -16,6 +18,7 @@ from pipeline.cli import app
 from pipeline.config import IngestConfig
 from pipeline.errors import ArchiveError
 from pipeline.io import archive as arc
+from pipeline.io.isolated import IsolatedReader
 from pipeline.io.layout import validate_archive
 from pipeline.stages import ingest
 
@@ -100,16 +103,16 @@ def test_crash_mid_write_leaves_previous_archive(session, tmp_path, monkeypatch,
     out = tmp_path / "a.h5"
     ingest.run(session, out=out, config=CFG)
     before = _sha(out)
-    real = ingest.read_recording
+    real = IsolatedReader.read  # ingest reads every file through the isolated worker
     calls = []
 
-    def dying(path, **kw):
+    def dying(self, path, /, **kw):
         calls.append(path)
         if len(calls) == 2:  # first trial already written into the temporary file
             raise exc()
-        return real(path, **kw)
+        return real(self, path, **kw)
 
-    monkeypatch.setattr(ingest, "read_recording", dying)
+    monkeypatch.setattr(IsolatedReader, "read", dying)
     with pytest.raises(exc):
         ingest.run(session, out=out, config=CFG, force=True)
     assert len(calls) == 2
@@ -152,7 +155,7 @@ def test_declared_vertical_axis_when_corners_are_degenerate(tmp_path):
     assert s["read"] == 1
     with h5py.File(tmp_path / "b.h5", "r") as f:
         tr = arc.read_trial(f, "v1")
-    assert tr.info["plates"][0]["axes_from"] == "session.toml vertical_axis=-z"
+    assert tr.info["plates"][0]["axes_from"] == "session.toml [plate] vertical_axis=-z"
     assert tr.plate["Fz"].max() == pytest.approx(300.0, abs=1e-3)
     loaded = tr.plate["Fz"] > 20
     # no corners: the plate centre is the lab origin; COP offset as written (0.05, -0.08)
@@ -217,3 +220,83 @@ def test_archive_copy_is_private(archive_copy, ingested_archive):
         f.attrs["touched"] = 1
     with h5py.File(ingested_archive, "r") as f:
         assert "touched" not in f.attrs
+
+
+# ----------------------------------------------------------------- issue 12: lab frame, warnings
+def test_y_up_session_reads_right_and_says_how(tmp_path):
+    trials = [{"trial_id": f"y{k}", "test": "T02", "drop_height_m": 0.5,
+               "c3d_kw": {"lab_up": "y", "seed": k, "noise_n": 0.0}} for k in range(2)]
+    root = make_session(tmp_path / "s", trials=trials)
+    s = ingest.run(root, out=tmp_path / "a.h5", config=CFG)
+    assert (s["read"], s["failed"]) == (2, 0)
+    truth = make_drop_c3d(tmp_path / "ref.c3d", lab_up="y", seed=0, noise_n=0.0)
+    with h5py.File(tmp_path / "a.h5", "r") as f:
+        tr = arc.read_trial(f, "y0")
+    assert_allclose(tr.plate["Fz"], truth["fz"], atol=1e-3)
+    assert_allclose(tr.markers["LFHD"], truth["markers"]["LFHD"], atol=1e-6)
+    axis = [w for w in s["warnings"] if "the lab's vertical is the file's +Y axis" in w["warning"]]
+    assert [w["trial"] for w in axis] == ["y0", "y1"]
+    assert "2 trials (y0, y1): the lab's vertical is the file's +Y axis" in ingest.text(s)
+    # declared in session.toml: no inference to warn about, the same numbers
+    (root / "session.toml").write_text((root / "session.toml").read_text()
+                                       + '\n[lab]\nvertical_axis = "y"\n')
+    s2 = ingest.run(root, out=tmp_path / "b.h5", config=CFG)
+    assert s2["read"] == 2 and not [w for w in s2["warnings"] if "+Y axis" in w["warning"]]
+    with h5py.File(tmp_path / "b.h5", "r") as f:
+        assert_allclose(arc.read_trial(f, "y0").plate["Fz"], tr.plate["Fz"], atol=1e-12)
+
+
+def test_wrong_lab_axis_fails_the_trial_naming_the_fix(tmp_path):
+    trials = [{"trial_id": "y0", "test": "T02", "drop_height_m": 0.5,
+               "c3d_kw": {"lab_up": "y", "peak_n": 600.0}}]
+    root = make_session(tmp_path / "s", trials=trials)
+    (root / "session.toml").write_text((root / "session.toml").read_text()
+                                       + '\n[lab]\nvertical_axis = "z"\n')
+    s = ingest.run(root, out=tmp_path / "a.h5", config=CFG)
+    assert s["failed_by_reason"] == {"implausible_vertical": 1}
+    assert re.search(r"trial y0.*plate 1: the horizontal force Fy .* set \[lab\] "
+                     r"vertical_axis = 'y'", s["failures"][0]["reason"])
+
+
+def test_unreadable_other_plate_is_a_warning_in_summary_and_json(tmp_path):
+    trials = [{"trial_id": "two", "test": "T02", "drop_height_m": 0.5,
+               "c3d_kw": {"second_plate": True, "bad_plate2_channels": True}}]
+    root = make_session(tmp_path / "s", trials=trials)
+    res = CliRunner().invoke(app, ["ingest", str(root), "--out", str(tmp_path / "a.h5"),
+                                   "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc["read"] == 1
+    [w] = [w for w in doc["warnings"] if "plate 2" in w["warning"]]
+    assert w["trial"] == "two"
+    assert re.match(r"plate 2 of the file is unreadable \(the trial uses plate 1\): plate 2: "
+                    r"FORCE_PLATFORM:CHANNEL names analog channel\(s\)", w["warning"])
+    res = CliRunner().invoke(app, ["ingest", str(root), "--out", str(tmp_path / "b.h5")])
+    assert "warnings (1; conversions and decisions to check):" in res.output
+
+
+def test_infinite_force_fails_its_trial(tmp_path):
+    root = make_session(tmp_path / "s")
+    p = root / "trials" / "T02_001.c3d"
+    c = ezc3d.c3d(str(p))
+    a = c["data"]["analogs"]
+    a[0, 2, 500] = np.inf
+    c["data"]["analogs"] = a
+    c.write(str(p))
+    s = ingest.run(root, out=tmp_path / "a.h5", config=CFG)
+    assert (s["read"], s["failed_by_reason"]) == (2, {"non_finite": 1})
+    assert re.search(r"trial T02_001, field Fz: plate Fz holds 1 infinite sample\(s\), the "
+                     r"first at t = 0.5000 s", s["failures"][0]["reason"])
+
+
+def test_nul_byte_in_a_manifest_path_is_a_failed_row_not_a_traceback(tmp_path):
+    root = make_session(tmp_path / "s")
+    with open(root / "manifest.csv", "a", encoding="utf-8") as fh:
+        fh.write("bad,T02,0.5,trials/x\0y.c3d\n")
+    res = CliRunner().invoke(app, ["ingest", str(root), "--out", str(tmp_path / "a.h5"),
+                                   "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc["read"] == 3 and doc["failed"] == 1
+    with h5py.File(tmp_path / "a.h5", "r") as f:
+        assert "\\0" in f["trials"]["bad"].attrs["source"]

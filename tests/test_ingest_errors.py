@@ -30,8 +30,8 @@ CFG = IngestConfig()
 
 # trial id -> (how to make it, regex its failure reason must match)
 BAD = {
-    "trunc": ("truncated C3D", r"trial trunc.*truncated C3D: the header promises 100 frames, "
-              r"the file holds \d+"),
+    "trunc": ("truncated C3D", r"trial trunc.*truncated C3D: POINT:FRAMES promises 100 frames, "
+              r"the file holds data for \d+"),
     "notc3d": ("text file named .c3d", r"trial notc3d.*not a C3D file"),
     "nochan": ("plate channels past the end", r"trial nochan.*plate 1: FORCE_PLATFORM:CHANNEL "
                r"names analog channel\(s\) 9, 10, but the file has only 8"),
@@ -96,7 +96,7 @@ def test_batch_accounts_for_every_row(bad_ingest):
     assert s["rows"] == 12 and s["read"] == 2 and s["failed"] == 10
     assert {f["trial"] for f in s["failures"]} == set(BAD)
     assert s["failed_by_reason"] == {
-        "not_c3d": 2, "missing_channels": 1, "nan_run": 1, "saturated": 1,
+        "not_c3d": 1, "truncated": 1, "missing_channels": 1, "nan_run": 1, "saturated": 1,
         "rate_mismatch": 1, "path_escapes_session": 1, "missing_file": 1,
         "duplicate_trial_id": 1, "bad_manifest": 1}
     with h5py.File(out, "r") as f:

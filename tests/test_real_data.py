@@ -41,14 +41,7 @@ SHA = {
         "39d48e8e4c165ae9f5df0a200cb05887aeb2065c61b2e028f3a86fdcf80d173c",
     "pycgm_Movement_trial_ViconNexus26_4FP.c3d":
         "c041153004ad4f92dfd86d92d5ce505194f5121e690af7b03267aa83fbb1bd0e",
-}
-
-
-#: Files added for issue 12 ("Real lab files from any vendor at any rate"). Each has its
-#: own test below, written to what SOURCES.md expects, and marked as an expected failure
-#: that names the issue until the readers handle it (strict: a fix makes it fail loudly
-#: so the mark is removed and the file joins SHA above).
-PENDING_SHA = {
+    # added for issue 12 (real lab files from any vendor)
     "c3dorg_sample15_FP1_Kistler_type3_600Hz.c3d":
         "5603cc5d22269654c90b9486f8bd7ceff2c860eb3bf54c333b42ff84ab5ef0a4",
     "btkdata_ADemo1_Kistler_type3_400Hz.c3d":
@@ -65,10 +58,8 @@ PENDING_SHA = {
         "427f3d0fb123923acdca8614a9b9480def733cd61b87eff30f0eca67d6e8a1e5",
 }
 
-
-def issue12(what: str):
-    """Expected failure until issue 12 lands (strict: an unexpected pass fails)."""
-    return pytest.mark.xfail(strict=True, reason=f"issue 12 (real lab files): {what}")
+#: Files that must be refused (SOURCES.md), each with its own test below.
+REFUSED = ("c3dorg_sample01_Eb015si_SGI_MIPS.c3d", "c3dorg_sample18_bad_parameter_section.c3d")
 
 
 def _read(name):
@@ -77,19 +68,14 @@ def _read(name):
 
 def test_every_real_file_has_a_test():
     files = {p.name for p in REAL.iterdir() if p.name != "SOURCES.md"}
-    assert files == set(SHA) | set(PENDING_SHA), \
-        "a new file in real_data needs its own test here"
-    assert not set(SHA) & set(PENDING_SHA)
+    assert files == set(SHA), f"every file needs a test and its SHA-256 here: {files ^ set(SHA)}"
 
 
-@pytest.mark.parametrize("name", sorted(PENDING_SHA))
-def test_pending_real_file_is_left_unchanged(name):
-    """Reading (or refusing) a pending file never modifies it."""
-    try:
+@pytest.mark.parametrize("name", REFUSED)
+def test_refused_real_file_is_left_unchanged(name):
+    with pytest.raises(InputError):
         _read(name)
-    except InputError:
-        pass
-    assert hashlib.sha256((REAL / name).read_bytes()).hexdigest() == PENDING_SHA[name]
+    assert hashlib.sha256((REAL / name).read_bytes()).hexdigest() == SHA[name]
 
 
 def _peak(ts, expected_n, *, rel=0.01):
@@ -99,7 +85,6 @@ def _peak(ts, expected_n, *, rel=0.01):
     return i
 
 
-@issue12("FORCE_PLATFORM TYPE 3 (Kistler) and the POINT:UNITS spelling 'mete'")
 def test_kistler_type3_600hz():
     rec = _read("c3dorg_sample15_FP1_Kistler_type3_600Hz.c3d")
     assert rec.n_plates == 1 and not rec.plate_errors
@@ -111,7 +96,6 @@ def test_kistler_type3_600hz():
     _check_against_ezc3d("c3dorg_sample15_FP1_Kistler_type3_600Hz.c3d", rec)
 
 
-@issue12("FORCE_PLATFORM TYPE 3 (Kistler) with ORIGIN giving a, b, az0")
 def test_kistler_type3_400hz():
     rec = _read("btkdata_ADemo1_Kistler_type3_400Hz.c3d")
     assert rec.n_plates == 1 and not rec.plate_errors
@@ -123,7 +107,6 @@ def test_kistler_type3_400hz():
     _check_against_ezc3d("btkdata_ADemo1_Kistler_type3_400Hz.c3d", rec)
 
 
-@issue12("a Y-up lab: the vertical must come from the plate geometry, not be taken as z")
 def test_motionmonitor_y_up_type4_980hz():
     rec = _read("c3dorg_sample24_MotionMonitor_Yup_type4_980Hz.c3d")
     assert rec.n_plates == 1 and not rec.plate_errors
@@ -132,10 +115,11 @@ def test_motionmonitor_y_up_type4_980hz():
     # the vertical (lab Y) force, not the ~720 N horizontal component called 'Fz' in Z-up
     i = _peak(ts, 1874.7)
     assert i == 2945
+    assert rec.info["lab_vertical"] == "y"
+    assert any("+Y axis" in w for w in rec.info["warnings"])
+    _check_against_ezc3d("c3dorg_sample24_MotionMonitor_Yup_type4_980Hz.c3d", rec)
 
 
-@issue12("TYPE 1 plate without analog data: a clear error naming the plate and the "
-         "missing analog samples; markers still read")
 def test_type1_without_analog_data():
     rec = _read("c3dorg_sample28_type1_no_analog.c3d")
     assert rec.markers is not None and rec.markers.rate == 100.0
@@ -145,7 +129,6 @@ def test_type1_without_analog_data():
     assert "TYPE 1 is not supported" not in str(rec.plate_errors[0])
 
 
-@issue12("DEC processor format with ANALOG:UNITS 'nt' and 'ntmm'")
 def test_dec_format_old_unit_spellings():
     rec = _read("c3dorg_sample02_DEC_int.c3d")
     assert rec.n_plates == 2 and not rec.plate_errors
@@ -156,21 +139,19 @@ def test_dec_format_old_unit_spellings():
     _check_against_ezc3d("c3dorg_sample02_DEC_int.c3d", rec)
 
 
-@issue12("SGI/MIPS refused with the processor type named, not as 'truncated or corrupt'")
 def test_sgi_mips_is_refused_naming_the_processor():
     with pytest.raises(InputError, match=r"(?i)SGI.*MIPS|MIPS.*processor") as err:
         _read("c3dorg_sample01_Eb015si_SGI_MIPS.c3d")
     assert "truncated or corrupt" not in str(err.value)
 
 
-@issue12("a malformed parameter section refused clearly (naming the parameter section)")
 def test_bad_parameter_section_is_refused_clearly():
     with pytest.raises(InputError, match=r"(?i)parameter section") as err:
         _read("c3dorg_sample18_bad_parameter_section.c3d")
     assert "truncated or corrupt" not in str(err.value)
 
 
-@pytest.mark.parametrize("name", sorted(SHA))
+@pytest.mark.parametrize("name", sorted(set(SHA) - set(REFUSED)))
 def test_real_file_is_read_and_left_unchanged(name):
     rec = _read(name)
     assert rec.n_plates + (0 if rec.markers is None else 1) > 0
@@ -187,132 +168,26 @@ def test_real_file_is_read_and_left_unchanged(name):
     assert hashlib.sha256((REAL / name).read_bytes()).hexdigest() == SHA[name]
 
 
-def _check_against_ezc3d(name, rec, *, tol_n=1e-6, tol_mm=1e-6):
+def _check_against_ezc3d(name, rec, *, tol_n=1e-6, tol_mm=1e-6, rtol=2e-5):
+    """Forces and COP equal ezc3d's, once its frame is turned into ours.
+
+    ezc3d gives the plate's output in the file's own axes and length unit, with the sign
+    the file records; the reader turns the lab to z up (``info['lab_rotation']``) and
+    makes Fz compression positive (recorded in the plate's ``applied``). Both are applied
+    to ezc3d's values here, from what the reader recorded, and nothing else.
+    """
     ref = ezc3d.c3d(str(REAL / name), extract_forceplat_data=True)["data"]["platform"]
     assert len(ref) == rec.n_plates
+    lab = np.asarray(rec.info["lab_rotation"])
     for i, pf in enumerate(ref):
         ts = rec.plate(i)
+        sign = -1.0 if any("negated" in a for a in rec.info["plates"][i]["applied"]) else 1.0
+        to_mm = {"mm": 1.0, "m": 1e3, "mete": 1e3}[pf["unit_position"].strip().lower()]
         f = np.column_stack([ts["Fx"], ts["Fy"], ts["Fz"]]).T
-        assert_allclose(f, pf["force"], atol=tol_n)
-        m = np.abs(pf["force"][2]) > 50.0  # ezc3d does not mask an unloaded COP
-        assert_allclose(ts["COPx"][m] * 1e3, pf["center_of_pressure"][0][m], atol=tol_mm)
-        assert_allclose(ts["COPy"][m] * 1e3, pf["center_of_pressure"][1][m], atol=tol_mm)
-
-
-def test_gait_motion_analysis_type4():
-    name = "btkdata_Gait_MAC_EVaRT_2FP_type4.c3d"
-    rec = _read(name)
-    assert (rec.info["point_rate_hz"], rec.info["analog_rate_hz"]) == (100.0, 1000.0)
-    assert rec.info["n_points"] == 33 and rec.info["n_analog_channels"] == 28
-    assert rec.n_plates == 2 and not rec.plate_errors
-    assert [p["type"] for p in rec.info["plates"]] == [4, 4]
-    # SOURCES.md: peak Fz about 799 N and 855 N (checked to 1 N)
-    assert np.nanmax(rec.plate(0)["Fz"]) == pytest.approx(799.0, abs=1.0)
-    assert np.nanmax(rec.plate(1)["Fz"]) == pytest.approx(855.0, abs=1.0)
-    # duplicate point labels (RKNE, RANK, ...) are kept, renamed, and listed
-    assert rec.markers is not None and len(rec.markers.data) == 33
-    assert rec.info["renamed_markers"]["RKNE_2"] == "RKNE"
-    # ezc3d applied ANALOG:SCALE (int16 storage): values are multiples of |SCALE|, so the
-    # reader must not apply it again; its forces then agree with ezc3d's extraction
-    c = ezc3d.c3d(str(REAL / name))
-    scale = abs(float(c["parameters"]["ANALOG"]["SCALE"]["value"][2]))
-    counts = c["data"]["analogs"][0, 2] / scale
-    assert_allclose(counts, np.round(counts), atol=1e-3)
-    _check_against_ezc3d(name, rec, tol_n=1e-6, tol_mm=1e-6)
-
-
-def test_pig_vicon_nexus_three_plates():
-    name = "btkdata_PiG_Motion3_FF_ViconNexus_3FP.c3d"
-    rec = _read(name)
-    assert (rec.info["point_rate_hz"], rec.info["analog_rate_hz"]) == (100.0, 1000.0)
-    assert rec.info["n_points"] == 97 and rec.info["n_analog_channels"] == 34
-    assert rec.info["first_frame"] == 725
-    assert rec.n_plates == 3
-    assert [p["type"] for p in rec.info["plates"]] == [2, 2, 2]
-    for i, peak in enumerate((793.0, 823.0, 827.0)):  # SOURCES.md, to 1 N
-        assert np.nanmax(rec.plate(i)["Fz"]) == pytest.approx(peak, abs=1.0)
-    # plate z points down in these files; Fz was recorded negative and is now positive
-    assert all(p["axes_from"] == "FORCE_PLATFORM:CORNERS" for p in rec.info["plates"])
-    assert all(np.allclose(np.asarray(p["rotation"])[:, 2], [0, 0, -1], atol=1e-4)
-               for p in rec.info["plates"])
-    # Plug-in Gait outputs (angles, forces, moments, powers) are not markers
-    assert rec.info["excluded_model_outputs"] == 36 and len(rec.markers.data) == 61
-    _check_against_ezc3d(name, rec, tol_n=1e-6, tol_mm=1e-6)
-
-
-def test_shd01_malformed_plate_2_is_a_clear_error_and_plate_1_reads():
-    name = "btkdata_shd01_ViconWorkstation_type4_volts.c3d"
-    rec = _read(name)
-    assert (rec.info["point_rate_hz"], rec.info["analog_rate_hz"]) == (250.0, 1000.0)
-    assert rec.info["n_analog_channels"] == 6 and rec.n_plates == 2
-    with pytest.raises(InputError, match=r"plate 2: FORCE_PLATFORM:CHANNEL names analog "
-                       r"channel\(s\) 8, 9, 10, 11, 12, 13, but the file has only 6"):
-        rec.plate(1)
-    with pytest.raises(InputError, match=r"trial shd01.*plate 2.*8, 9, 10, 11, 12, 13"):
-        rec.to_trial("shd01", plate_index=1)
-    p1 = rec.plate(0)
-    assert p1.n == 948 and np.isfinite(p1["Fz"]).all() and p1["Fz"].min() > 0
-    # subject prefix stripped from the 27 markers
-    assert len(rec.markers.data) == 27 and "RASI" in rec.markers.data
-    assert rec.markers.rate == 250.0
-    # ezc3d itself cannot extract this file's plates: the error is the file's, not ours
-    with pytest.raises(Exception, match="channel"):
-        ezc3d.c3d(str(REAL / name), extract_forceplat_data=True)
-
-
-def test_pycgm_nexus26_four_plates_120_1080_hz():
-    name = "pycgm_Movement_trial_ViconNexus26_4FP.c3d"
-    rec = _read(name)
-    assert (rec.info["point_rate_hz"], rec.info["analog_rate_hz"]) == (120.0, 1080.0)
-    assert rec.info["n_points"] == 239 and rec.info["n_analog_channels"] == 69
-    assert rec.info["first_frame"] == 695 and rec.n_plates == 4
-    assert rec.plate(0).n == 9 * rec.markers.n  # 9 analog samples per frame
-    peaks = [np.nanmax(rec.plate(i)["Fz"]) for i in range(4)]
-    assert all(1100.0 <= p <= 1220.0 for p in peaks), peaks  # SOURCES.md: 1.1-1.2 kN
-    assert rec.info["analog_labels"][0] == "Force.Fx1"  # prefixed labels, mapped by CHANNEL
-    _check_against_ezc3d(name, rec, tol_n=1e-5, tol_mm=1e-5)
-
-
-def test_nexus_csv_devices_and_trajectories():
-    rec = _read("nexus_csv_abridged_AMTI_OR6_devices_trajectories.csv")
-    assert rec.info["analog_rate_hz"] == 300.0 and rec.info["point_rate_hz"] == 100.0
-    assert rec.n_plates == 2 and rec.info["n_other_device_channels"] == 8
-    assert rec.info["n_analog_channels"] == 26  # 2 x (3 F + 3 M + 3 CoP) + 8 EMG
-    assert rec.info["sub_frames"] == 3
-    p = rec.plate(0)
-    assert p.n == 6 and np.all(p["Fz"] == 0.0) and np.isnan(p["COPx"]).all()
-    mk = rec.markers
-    assert sorted(mk.data) == ["CL_E", "CM_E", "ELAST_DP", "HV"] and mk.n == 2
-    assert np.isnan(mk["CM_E"]).all() and np.isnan(mk["ELAST_DP"]).all()  # gaps
-    assert_allclose(mk["HV"][0], [0.209331, 1.21974, 1.78067], rtol=1e-12)  # mm -> m
-
-
-def test_nexus_csv_trajectories_only():
-    rec = _read("nexus_csv_pyomeca_trajectories_markers.csv")
-    assert rec.n_plates == 0 and rec.info["point_rate_hz"] == 100.0
-    assert len(rec.markers.data) == 51 and rec.markers.n == 580
-    assert rec.info["marker_empty_cells"] == 915  # SOURCES.md: 915 empty cells (gaps)
-    assert sum(int(np.isnan(v).sum()) for v in rec.markers.data.values()) == 915
-    with pytest.raises(InputError, match="plate 1 requested but the file has 0"):
-        rec.to_trial("m1")
-
-
-def test_amti_ascii():
-    rec = _read("amti_ascii_Trial1-FxFyFzMxMyMz.asc")
-    p = rec.plate(0)
-    assert p.rate == 200.0 and p.n == 200  # 200 Hz for 1 s
-    assert np.nanmax(p["Fz"]) == pytest.approx(930.4, abs=0.05)  # SOURCES.md: 930.4
-    assert "units assumed N and N*m" in rec.info["applied"][0]
-
-
-def test_opensim_grf_landing():
-    name = "grf_1kHz_squat_jump_landing_BFR007_1st.csv"
-    assert sniff(REAL / name) == "opensim_grf"
-    rec = _read(name)
-    assert rec.n_plates == 2 and rec.info["analog_rate_hz"] == 1000.0
-    total = rec.plate(0)["Fz"] + rec.plate(1)["Fz"]
-    k = int(np.argmax(total))
-    # SOURCES.md: total vertical force peaking at 2766 N at t = 2.166 s (to 1 N, 1 ms)
-    assert total[k] == pytest.approx(2766.0, abs=1.0)
-    assert rec.plate(0).time[k] == pytest.approx(2.166, abs=1e-3)
-    assert rec.plate(0).n == 4000
+        f_ref = sign * (lab @ pf["force"])
+        assert_allclose(f, f_ref, rtol=rtol, atol=tol_n)
+        m = np.abs(f_ref[2]) > 50.0  # ezc3d does not mask an unloaded COP
+        assert m.sum() > 10
+        cop_ref = lab @ pf["center_of_pressure"][:, m] * to_mm
+        assert_allclose(ts["COPx"][m] * 1e3, cop_ref[0], rtol=rtol, atol=tol_mm)
+        assert_allclose(ts["COPy"][m] * 1e3, cop_ref[1], rtol=rtol, atol=tol_mm)

@@ -85,7 +85,9 @@ def test_manifest_row_errors_name_row_trial_and_field(root):
     assert "trial A, field drop_height_m: row 2: -0.5 is less than or equal to the minimum" \
         in msgs[2]
     assert "trial B/1, field trial_id: row 3: 'B/1' does not match" in msgs[3]
-    assert "trial C, field c3d: row 4: give either c3d, or plate_csv" in msgs[4]
+    # row 4 has two problems, and both are listed
+    assert "trial C: row 4: 2 problems: (1) field c3d: give either c3d, or plate_csv" in msgs[4]
+    assert "(2) field plate_csv: file 'trials/p.csv' not found in the session folder" in msgs[4]
     assert "trial D, field c3d: row 5: path '/etc/hosts' escapes the session folder" in msgs[5]
     assert "trial E, field c3d: row 6: give either c3d, or plate_csv" in msgs[6]
 
@@ -105,12 +107,13 @@ def test_symlink_out_of_the_session_escapes(root, tmp_path):
 def test_extra_cells_and_duplicate_columns(root):
     (root / "manifest.csv").write_text("trial_id,test,drop_height_m,c3d\n"
                                        "A,T02,0.5,trials/T02_000.c3d,surplus\n")
-    with pytest.raises(InputError, match="trial A, field row 2: row has 1 cell.s. more than "
-                       "the header"):
+    with pytest.raises(InputError, match=r"trial A, field column 5: row 2: row has 1 cell.s. "
+                       r"more than the header \(4 columns\)"):
         raise load_session(root).rows[0].error
     (root / "manifest.csv").write_text("trial_id,test,test,drop_height_m,c3d\n"
                                        "A,T02,T02,0.5,trials/T02_000.c3d\n")
-    with pytest.raises(InputError, match=r"field test: column\(s\) test appear twice"):
+    with pytest.raises(InputError, match=r"field test: column\(s\) 'test' \(columns 2, 3\) "
+                       "appear twice"):
         load_session(root)
 
 

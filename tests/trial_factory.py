@@ -193,3 +193,53 @@ def write_archive(path, trials, *, failed: tuple[str, ...] = (), plate_hz: float
         for fid, row in zip(failed, rows[len(trials):]):
             arc.write_failed_trial(f, fid, reason="truncated C3D", manifest_row=row)
     return path
+
+
+def make_pulse_trial(trial_id: str = "T02_01", *, rate: float, seed: int = 0,
+                     duration_s: float = 0.005, amplitude: float = 400.0,
+                     ringing_hz: float | None = None, ringing_zeta: float = 0.02,
+                     noise: float = 0.3, offset: float = 0.8, tension: float = 0.0,
+                     height: float = 0.5, test: str = "T02", pre_s: float = 0.15,
+                     post_s: float = 0.06) -> tuple[Trial, Truth]:
+    """A half-sine impact pulse of known peak, optionally through a ringing SDOF plate.
+
+    Without ``ringing_hz`` the plate force is ``amplitude * sin(pi tau / duration_s)`` for
+    ``0 <= tau <= duration_s``: its peak is ``amplitude`` at ``duration_s / 2`` (closed
+    form). With ``ringing_hz`` the half-sine is passed through the SDOF plate
+    ``(2 zeta w s + w^2) / (s^2 + 2 zeta w s + w^2)`` by scipy's ``lsim`` on a 1 us grid
+    (an independent solver, not the package's Tustin filter), and the truth is that
+    response's maximum. ``tension`` (N) pulls the plate below the baseline for 2 ms after
+    the pulse (a point D without a plate). Sampled at ``rate`` from a random phase, with
+    Gaussian noise of ``noise`` N and an offset; no markers (a plate-only trial), COP at a
+    fixed point while loaded.
+    """
+    from scipy import signal as sps
+
+    rng = np.random.default_rng(seed)
+    h = 1e-6
+    tf = np.arange(0.0, post_s, h)
+    F = np.where(tf <= duration_s, amplitude * np.sin(np.pi * tf / duration_s), 0.0)
+    F = F - tension * ((tf > duration_s) & (tf <= duration_s + 0.002))
+    if ringing_hz is not None:
+        w = 2 * np.pi * ringing_hz
+        sys_ = sps.lti([2 * ringing_zeta * w, w ** 2], [1.0, 2 * ringing_zeta * w, w ** 2])
+        _, F, _ = sps.lsim(sys_, F, tf)
+        j = int(np.argmax(F))
+        peak, t_peak = float(F[j]), float(tf[j])
+    else:
+        peak, t_peak = float(amplitude), duration_s / 2
+    n = int(round((pre_s + post_s) * rate))
+    t = np.arange(n) / rate
+    t_imp = pre_s + rng.uniform(0.0, 1.0 / rate)
+    Fs = np.interp(t - t_imp, tf, F, left=0.0, right=0.0)
+    Fz = Fs + offset + rng.normal(0.0, noise, n)
+    loaded = np.abs(Fs) > 1.0
+    zeros = np.zeros(n)
+    plate = TimeSeries(t, {"Fx": rng.normal(0, noise, n), "Fy": rng.normal(0, noise, n),
+                           "Fz": Fz, "Mx": zeros, "My": zeros, "Mz": zeros,
+                           "COPx": np.where(loaded, 0.01, np.nan),
+                           "COPy": np.where(loaded, -0.02, np.nan)}, PLATE_UNITS, rate)
+    info = {"test": test, "drop_height_m": height, "source": f"{trial_id}.csv",
+            "sha256": "0" * 64}
+    return (Trial(trial_id, plate, None, {}, info),
+            Truth(t_imp, peak, t_imp + t_peak, float("nan"), None))

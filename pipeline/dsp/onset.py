@@ -94,6 +94,23 @@ def _edge_t0(t: np.ndarray, y: np.ndarray, *, order: int, lo: float, hi: float) 
     return float(res.x if res.fun <= costs[k] else grid[k])
 
 
+def foot_span(edge: np.ndarray, dt: float, /, *, order: int) -> float:
+    """How long before the first sample above the noise band the contact may lie, s.
+
+    ``edge`` holds the rising edge relative to the baseline level, from that first sample
+    on (N), at the sample interval ``dt`` (s). For an edge ``F = a tau^m`` the secant
+    through its first two samples meets the baseline about ``tau / m`` after the contact,
+    so the contact lies within ``(order + 1)`` times that distance (``m <= order``, one
+    more for margin). At 1 kHz a plate drop crosses the band within a sample and this is
+    below ``dt``; at 20 kHz a soft foot can take many samples to rise through the band,
+    so a bound of a fixed number of samples would cut the true contact off.
+    """
+    e = np.asarray(edge, dtype=float)
+    if e.size < 2 or not e[1] > e[0] or not e[0] > 0:
+        return 0.0
+    return float((order + 1) * e[0] / ((e[1] - e[0]) / dt))
+
+
 def find_onset(time: np.ndarray, force: np.ndarray, /, *, k_sigma: float = 6.0,
                baseline_s: float = 0.1, edge_order: int = 2, edge_samples: int = 3,
                peak_index: int | None = None, max_iter: int = 6) -> Onset:
@@ -113,7 +130,8 @@ def find_onset(time: np.ndarray, force: np.ndarray, /, *, k_sigma: float = 6.0,
         Order of the polynomial back-extrapolated to the baseline (1 linear, 2 quadratic).
     edge_samples : int
         Samples above the band used for the edge fit (at least ``edge_order``); samples at
-        or after the peak are never used.
+        or after the peak are never used. The fitted ``t0`` lies at most
+        ``max(2 dt, foot_span)`` before the first of them (:func:`foot_span`).
     peak_index : int, optional
         The peak the rise leads to (default: the largest sample).
 
@@ -167,12 +185,16 @@ def find_onset(time: np.ndarray, force: np.ndarray, /, *, k_sigma: float = 6.0,
         # the rise started inside the window: move the window before it (only ever earlier,
         # so this converges)
         end = i1 - 1
-    # edge fit on the first samples above the band, before the peak
+    # edge fit on the first samples above the band, before the peak. A count, not a
+    # duration, on purpose: the back-extrapolation needs the samples nearest the contact,
+    # and on the factory's drops at 20 kHz a duration-based foot (every sample below half
+    # the peak) biased t0 by +1.4 samples against +0.2 for the first 3. What must follow
+    # the rate is how far back t0 may lie (foot_span).
     idx = np.arange(i1, min(i1 + edge_samples, p))
     order = int(min(edge_order, idx.size - 1))
     if order >= 1:
-        t0 = _edge_t0(t[idx], f[idx] - level, order=order, lo=t[i1] - 2 * dt,
-                      hi=t[i1] - 1e-9 * dt)
+        lo = t[i1] - max(2 * dt, foot_span(f[i1:p + 1] - level, dt, order=order))
+        t0 = _edge_t0(t[idx], f[idx] - level, order=order, lo=lo, hi=t[i1] - 1e-9 * dt)
     else:
         # the edge is one sample wide: no slope to extrapolate; take where the straight
         # line between the last in-band and the first above-band sample crosses the

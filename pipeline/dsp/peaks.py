@@ -13,6 +13,15 @@
   propagation of the parameter covariance ``s^2 (J^T J)^-1``, with ``s`` the larger of the
   baseline noise and the fit's residual RMS (dof-corrected). They do not contain the
   model-shape error; that is measured as bias against known truth in the tests.
+* **Check against the samples** (:func:`sampled_peak_excess`, :func:`check_estimate`): the
+  continuous peak can lie below the largest sample only by noise, and above it only by
+  what the sampling can hide, at most about the parabolic excess
+  ``(2 y_B - y_(B-1) - y_(B+1)) / 8`` once the samples resolve the peak (from about 2 kHz
+  for a 5 ms pulse). An estimate outside that range is contradicted by the data and is
+  flagged with the reason, whatever its stated uncertainty: a model that cannot follow
+  the pulse (a 6th-order polynomial over the 100 samples of a 20 kHz impulse that carries
+  plate ringing, a pulse model whose plate is not the recording's) leaves systematic
+  residuals that the covariance treats as independent noise, so its sigma is too small.
 
 Arrays are in SI units (s, N).
 """
@@ -113,6 +122,88 @@ def poly_peak(time: np.ndarray, force: np.ndarray, /, *, phases: Phases, level: 
                          "coef_scaled": coef.tolist(), "t_ref": float(t0),
                          "t_span": float(span)})
 
+
+
+def sampled_peak_excess(force: np.ndarray, /, *, index: int) -> float:
+    """How far the continuous peak can exceed the largest sample, from its neighbours (N).
+
+    For a peak that is locally a parabola, with the largest sample ``y_B`` and its
+    neighbours ``y_(B-1)``, ``y_(B+1)`` one sample interval either side, the vertex lies
+    within half an interval of B and exceeds ``y_B`` by at most ``(2 y_B - y_(B-1) -
+    y_(B+1)) / 8``. The bound is rate-aware by construction: it shrinks with the square of
+    the sample interval (for a 5 ms pulse: ~5 % of the peak at 1 kHz, ~0.01 % at 20 kHz).
+
+    Parameters
+    ----------
+    force : ndarray
+        Samples (N; any offset).
+    index : int
+        Index of the largest sample (B).
+
+    Returns
+    -------
+    float
+        The bound, N (>= 0); ``inf`` if B has no neighbour on one side.
+    """
+    y = np.asarray(force, dtype=float)
+    i = int(index)
+    if i <= 0 or i >= y.size - 1:
+        return float("inf")
+    return max(float(2 * y[i] - y[i - 1] - y[i + 1]) / 8.0, 0.0)
+
+
+def check_estimate(value: float, sigma: float, /, *, name: str, sampled_max: float,
+                   excess: float, noise_sigma: float, k: float = 3.0,
+                   resolved_frac: float = 0.15) -> tuple[bool, str | None]:
+    """Does a peak estimate agree with the sampled force? (see the module docstring)
+
+    The estimate must not lie below the largest sample by more than ``k`` combined
+    standard deviations ``sqrt(sigma^2 + noise_sigma^2)``; where the samples resolve the
+    peak (``2 * excess <= resolved_frac * sampled_max``) it must not exceed it by more than
+    ``2 * excess`` (twice the parabolic bound, for a peak that is not exactly a parabola)
+    plus the same ``k`` deviations. Below that resolution only the lower side is checked:
+    the peak may then lie far above every sample.
+
+    Parameters
+    ----------
+    value, sigma : float
+        The estimate and its stated 1-sigma uncertainty, N.
+    name : str
+        The estimate's name, for the message.
+    sampled_max : float
+        Largest sample on the same scale as ``value`` (above the baseline), N.
+    excess : float
+        :func:`sampled_peak_excess` of that sample, N.
+    noise_sigma : float
+        Baseline noise of one sample, N.
+    k : float
+        Tolerance in combined standard deviations.
+    resolved_frac : float
+        Largest ``2 * excess`` (as a fraction of the sampled maximum) at which the samples
+        count as resolving the peak.
+
+    Returns
+    -------
+    ok, reason : bool, str or None
+        ``ok`` False with the reason if the estimate contradicts the samples (or is not
+        finite); a NaN estimate is not ok and its reason is left to the caller.
+    """
+    if not (np.isfinite(value) and np.isfinite(sampled_max)):
+        return False, None
+    s = float(np.hypot(sigma if np.isfinite(sigma) else 0.0,
+                       noise_sigma if np.isfinite(noise_sigma) else 0.0))
+    gap = value - sampled_max
+    pct = 100.0 * gap / sampled_max if sampled_max != 0 else float("inf")
+    if gap < -k * s:
+        return False, (f"{name}: {-pct:.1f} % below the sampled maximum ({value:.4g} vs "
+                       f"{sampled_max:.4g} N, more than {k:g} sigma = {k * s:.3g} N): the "
+                       "force was measured above the estimated peak")
+    resolved = np.isfinite(excess) and 2 * excess <= resolved_frac * abs(sampled_max)
+    if resolved and gap > 2 * excess + k * s:
+        return False, (f"{name}: {pct:.1f} % above the sampled maximum ({value:.4g} vs "
+                       f"{sampled_max:.4g} N) where the samples resolve the peak (they can "
+                       f"hide at most {2 * excess:.3g} N, plus {k:g} sigma = {k * s:.3g} N)")
+    return True, None
 
 
 def poly_sampling_spread(pulse: PeakEstimate, /, *, dt: float, noise_sigma: float,

@@ -3,7 +3,8 @@
 * **Phases** (:func:`impact_phases`): A is the onset, B the largest sample of the impulse,
   D the first crossing below the baseline level after B (the plate goes into tension;
   interpolated linearly between the two samples), C the highest other local maximum between
-  A and D.
+  A and D that stands out of the noise (the force dips between it and B by more than the
+  onset's noise band, so the rule is the same at any sample rate).
 
 Arrays are in SI units (s, N).
 """
@@ -54,7 +55,8 @@ def impact_phases(time: np.ndarray, force: np.ndarray, /, *, onset: Onset) -> Ph
     Phases
         D is the first sample after B below the baseline level (``tD`` interpolated between
         it and the previous sample); B the largest sample between the onset and D; C the
-        highest local maximum in (A, D) other than B (-1/NaN if there is none).
+        highest local maximum in (A, D) other than B that the force between it and B dips
+        below by more than the onset's noise band (-1/NaN if there is none).
     """
     t = np.asarray(time, dtype=float)
     y = np.asarray(force, dtype=float) - onset.level
@@ -70,7 +72,13 @@ def impact_phases(time: np.ndarray, force: np.ndarray, /, *, onset: Onset) -> Ph
         tD = float("nan")
         notes.append("the force never falls below the baseline level after B (no D)")
     inner = np.arange(max(i1, 1), min(stop, y.size - 1))
-    cands = [int(i) for i in inner if i != iB and y[i] > y[i - 1] and y[i] >= y[i + 1]]
+    # a secondary peak must stand out of the noise: the force between it and B dips by
+    # more than the onset's band (k_sigma noise SDs). Without that, at 20 kHz every noise
+    # wiggle on the top of the pulse is a local maximum and C would be B's neighbour; at
+    # 1 kHz C is a separate plate-ringing crest and the dip is far deeper than the band.
+    band = max(onset.threshold - onset.level, 0.0)
+    cands = [int(i) for i in inner if i != iB and y[i] > y[i - 1] and y[i] >= y[i + 1]
+             and y[i] - np.min(y[min(i, iB):max(i, iB) + 1]) > band]
     if cands:
         iC = max(cands, key=lambda i: y[i])
         tC, FC = float(t[iC]), float(y[iC])

@@ -6,7 +6,12 @@
   ``H(s) = (2 zeta w s + w^2) / (s^2 + 2 zeta w s + w^2)`` (:func:`plate_filter`) and
   sampled at the recorded instants (:func:`pulse_model`). Free: onset ``t0``, amplitude,
   body frequency and damping ratio, plate frequency and damping ratio (the datasheet values
-  as a start). Fitted samples: from 3 before A to 2 ms after D. F_max is the maximum of the
+  as a start; the plate frequency within 0.5-1.5x the datasheet, or up to 10x it, and a
+  second set of starts there, where a quarter of the sample rate allows: a rig stiffer
+  than its datasheet, or a load cell with no plate at all, at 20 kHz). Fitted samples:
+  from 3 before A (or before the earliest possible contact, if the edge's foot spans more
+  samples) to 2 ms after D; ``t0`` lies between that
+  earliest contact and the first sample above the noise band. F_max is the maximum of the
   continuous model plate force. The model neglects the plate's motion under the body,
   gravity during the contact and any nonlinearity of the body, so on data from a nonlinear
   body it has a shape bias (see the README for the value measured on the sample session).
@@ -25,6 +30,7 @@ from typing import Any
 import numpy as np
 from scipy import optimize, signal as sps
 
+from .onset import foot_span
 from .peaks import PeakEstimate
 from .phases import Phases
 
@@ -105,7 +111,8 @@ def fit_pulse(time: np.ndarray, force: np.ndarray, /, *, phases: Phases, level: 
     time, force : ndarray
         Samples (s, N).
     phases : Phases
-        The fit uses samples from ``iA - pre_samples`` to ``tD + post_s``.
+        The fit uses samples from ``iA - pre_samples`` (earlier if the earliest possible
+        contact is earlier) to ``tD + post_s``.
     level, noise_sigma : float
         Baseline level and noise, N.
     plate_hz, plate_zeta : float
@@ -115,13 +122,14 @@ def fit_pulse(time: np.ndarray, force: np.ndarray, /, *, phases: Phases, level: 
         Signal after D included, s (the plate's ringing constrains its frequency, but the
         longer it is the more the fit weighs the ringing against the pulse).
     h : float
-        Fine time step of the model, s.
+        Fine time step of the model, s (at most a quarter of the sample interval is used).
 
     Returns
     -------
     PeakEstimate
         ``params`` holds the fitted ``t0, amplitude, freq_hz, zeta, plate_hz, plate_zeta``
-        and the standard errors of the free ones (``*_se``). NaN value with
+        and the standard errors of the free ones (``*_se``), ``n_fitted`` (samples
+        fitted), ``n_pulse`` (samples strictly between A and D) and ``h``. NaN value with
         ``params['reason']`` if there is no D.
     """
     t = np.asarray(time, dtype=float)
@@ -131,10 +139,21 @@ def fit_pulse(time: np.ndarray, force: np.ndarray, /, *, phases: Phases, level: 
         return PeakEstimate(float("nan"), float("nan"), float("nan"), empty, empty, empty,
                             empty, float("nan"), {"reason": "no point D"})
     dt = float(np.median(np.diff(t)))
-    i0 = max(phases.iA - pre_samples, 0)
+    # the model is evaluated on a fine grid and interpolated linearly at the samples: the
+    # grid must stay well inside a sample interval (10 us is 1/5 of one at 20 kHz)
+    h = min(h, dt / 4)
+    T = max(phases.tD - t[phases.iA], 2 * dt)
+    # earliest contact: one sample before the last in-band one, or, where the edge needs
+    # longer to rise through the noise band (a soft foot at a high rate), as far back as
+    # its first two samples above the band point (see onset.foot_span; the KV pulse
+    # through the plate rises at most like tau^2)
+    ia1 = min(phases.iA + 1, t.size - 1)
+    back = max(dt, foot_span(y[ia1:phases.iB + 1], dt, order=2))
+    t0_lo = t[phases.iA] - back
+    # fitted from pre_samples before A (and before the earliest contact) to post_s after D
+    i0 = max(min(phases.iA - pre_samples, int(np.searchsorted(t, t0_lo)) - 1), 0)
     i1 = min(int(np.searchsorted(t, phases.tD + post_s)) + 1, t.size)
     tt, yy = t[i0:i1], y[i0:i1]
-    T = max(phases.tD - t[phases.iA], 2 * dt)
     names = ["t0", "amplitude", "freq_hz", "zeta"] + ["plate_hz"] * fit_plate \
         + ["plate_zeta"] * fit_plate_zeta
     fixed = {"plate_hz": plate_hz, "plate_zeta": plate_zeta}
@@ -147,28 +166,39 @@ def fit_pulse(time: np.ndarray, force: np.ndarray, /, *, phases: Phases, level: 
     def model(x: np.ndarray) -> np.ndarray:
         return pulse_model(tt, h=h, **unpack(x))[0]
 
+    # the plate may be stiffer than its datasheet says (or absent: a load cell under a
+    # headform): where the samples can show it (a quarter of the rate), its frequency may
+    # go up to 10x the datasheet; at 1 kHz this leaves the datasheet's +-50 %
+    plate_hi = max(1.5 * plate_hz, min(0.25 / dt, 10.0 * plate_hz))
     # the onset lies between the last in-band sample (minus one, for a slow edge) and the
     # first sample above the band
-    bounds = {"t0": (t[phases.iA] - dt, t[min(phases.iA + 1, t.size - 1)]),
+    bounds = {"t0": (t0_lo, t[ia1]),
               "amplitude": (0.0, 10 * max(phases.FB, 1e-9)),
               "freq_hz": (1.0 / (8 * T), 4.0 / T), "zeta": (0.0, 0.95),
-              "plate_hz": (0.5 * plate_hz, 1.5 * plate_hz), "plate_zeta": (0.0, 0.2)}
+              "plate_hz": (0.5 * plate_hz, plate_hi), "plate_zeta": (0.0, 0.2)}
     lo_a = np.array([bounds[n][0] for n in names])
     hi_a = np.array([bounds[n][1] for n in names])
     scale = np.array([{"t0": dt, "amplitude": max(phases.FB, 1.0), "freq_hz": 1.0 / T,
                        "zeta": 0.1, "plate_hz": plate_hz, "plate_zeta": 0.01}[n]
                       for n in names])
     best = None
-    # a few starts: the cost has local minima in (t0, frequency)
-    for f0 in (1.0 / (2 * T), 1.0 / (3 * T)):
-        for s0 in (0.25, 0.75):
-            start = {"t0": t[phases.iA] + s0 * dt, "amplitude": phases.FB, "freq_hz": f0,
-                     "zeta": 0.3, "plate_hz": plate_hz, "plate_zeta": max(plate_zeta, 1e-3)}
-            x0 = np.clip([start[n] for n in names], lo_a + 1e-9 * scale, hi_a - 1e-9 * scale)
-            res = optimize.least_squares(lambda x: model(x) - yy, x0, bounds=(lo_a, hi_a),
-                                         x_scale=scale, diff_step=1e-6)
-            if best is None or res.cost < best.cost:
-                best = res
+    # a few starts: the cost has local minima in (t0, frequency); where the plate may be
+    # much stiffer than the datasheet, also from a stiff plate (the other minimum)
+    plate_starts = [plate_hz] + ([plate_hi] if fit_plate and plate_hi > 1.5 * plate_hz
+                                 else [])
+    for p0 in plate_starts:
+        for f0 in (1.0 / (2 * T), 1.0 / (3 * T)):
+            for s0 in (0.25, 0.75):
+                start = {"t0": t[phases.iA] + s0 * dt, "amplitude": phases.FB,
+                         "freq_hz": f0, "zeta": 0.3, "plate_hz": p0,
+                         "plate_zeta": max(plate_zeta, 1e-3)}
+                x0 = np.clip([start[n] for n in names], lo_a + 1e-9 * scale,
+                             hi_a - 1e-9 * scale)
+                res = optimize.least_squares(lambda x: model(x) - yy, x0,
+                                             bounds=(lo_a, hi_a), x_scale=scale,
+                                             diff_step=1e-6)
+                if best is None or res.cost < best.cost:
+                    best = res
     x = best.x
     n, k = yy.size, x.size
     rms = float(np.sqrt(2 * best.cost / (n - k))) if n > k else float("nan")
@@ -195,6 +225,11 @@ def fit_pulse(time: np.ndarray, force: np.ndarray, /, *, phases: Phases, level: 
     params.update({f"{nm}_se": float(v) for nm, v in zip(names, se)})
     params["free"] = list(names)
     params["n_fitted"] = int(n)
+    # samples strictly inside the impulse (between A and D): what constrains the body's
+    # pulse; fewer than its 4 parameters (t0, amplitude, frequency, damping) and the peak
+    # is not resolved whatever the covariance says (at 100 Hz a 5 ms pulse has 0-1)
+    params["n_pulse"] = int(max(phases.iD - phases.iA - 1, 0))
+    params["h"] = float(h)
     params["child_peak"] = float(np.max(kv_pulse(tf - x[0], amplitude=x[1], freq_hz=x[2],
                                                  zeta=x[3])))
     keep = tf <= phases.tD + post_s

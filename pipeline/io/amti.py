@@ -43,7 +43,8 @@ def read_amti_ascii(path: str | os.PathLike, /, *,
     rate = rate_from_time(vals[:, 0], src=src)
     ts, notes = plate_series(vals[:, 1:4], vals[:, 4:7], rate=rate, cop_min_fz_n=cop_min_fz_n)
     info = {"analog_rate_hz": rate, "n_analog_channels": 6,
-            "applied": ["units assumed N and N*m (AMTI ASCII has no units)"] + notes}
+            "applied": ["units assumed N and N*m (AMTI ASCII has no units)"] + notes,
+            "warnings": ["units assumed N and N*m: AMTI ASCII files state none"] + notes}
     return Recording(src, "amti_ascii", [ts], {}, None, info)
 
 

@@ -12,6 +12,9 @@ from ..trial import TimeSeries
 from .recording import input_error, longest_nan_run
 
 FORCE_MOMENT = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
+#: No force plate measures more than this (a tonne-scale plate's range is ~50 kN): a
+#: larger value is a wrong scale, not a force, N.
+MAX_FORCE_N = 1e6
 
 
 def check_nan_runs(plate: TimeSeries, /, *, trial: str, file: str | None = None,
@@ -31,6 +34,38 @@ def check_nan_runs(plate: TimeSeries, /, *, trial: str, file: str | None = None,
                           f"{plate.time[start]:.4f} s; at most {allowed} allowed "
                           f"(ingest.max_nan_run_s = {max_nan_run_s} s)", file=file,
                           trial=trial, field="Fz")
+
+
+def check_finite(plate: TimeSeries, /, *, trial: str, file: str | None = None) -> None:
+    """Fail if a force, moment or COP channel holds an infinite value, or a force beyond
+    :data:`MAX_FORCE_N`.
+
+    NaN marks a gap (judged by :func:`check_nan_runs`); an infinity is no measurement a
+    plate can make (an overflowed scale or a damaged sample) and would pass silently into
+    every estimate.
+
+    Raises
+    ------
+    InputError
+        ``code='non_finite'``, naming the channel, how many samples and the first time.
+    """
+    for name in FORCE_MOMENT + ("COPx", "COPy"):
+        if name not in plate.data:
+            continue
+        x = np.asarray(plate[name], dtype=float)
+        bad = np.isinf(x)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise input_error("non_finite", f"plate {name} holds {int(bad.sum())} infinite "
+                              f"sample(s), the first at t = {plate.time[k]:.4f} s (expected "
+                              "finite values; NaN for a gap)", file=file, trial=trial,
+                              field=name)
+        if name.startswith("F") and np.nanmax(np.abs(x), initial=0.0) > MAX_FORCE_N:
+            k = int(np.nanargmax(np.abs(x)))
+            raise input_error("non_physical", f"plate {name} reaches {x[k]:.4g} N at t = "
+                              f"{plate.time[k]:.4f} s, beyond any force plate's range "
+                              f"({MAX_FORCE_N:g} N): check ANALOG:SCALE / GEN_SCALE or the "
+                              "calibration", file=file, trial=trial, field=name)
 
 
 def check_saturation(plate: TimeSeries, /, *, trial: str, file: str | None = None,
@@ -92,4 +127,4 @@ def check_rate(actual: float | None, declared: float | None, /, *, stream: str, 
                           field=f"{stream}_rate_hz")
 
 
-__all__ = ["check_nan_runs", "check_saturation", "check_rate"]
+__all__ = ["check_nan_runs", "check_finite", "check_saturation", "check_rate"]

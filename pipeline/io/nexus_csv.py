@@ -226,8 +226,12 @@ def _devices(sec: dict[str, Any], traj: dict[str, Any] | None, src: str,
             cop = data[:, [k - 2 for k in ccols[:2]]] * lf
         ts, notes = plate_series(force, moment, rate=rate, cop_m=cop, cop_min_fz_n=cop_min_fz_n)
         plates.append(ts)
+        assumed = [f"{sec['header'][k]} has no unit: taken as "
+                   f"{'N' if k in fcols else 'N.mm' if k in mcols else 'mm'}"
+                   for k in list(fcols) + list(mcols) + list(parts.get("cop", [])[:2])
+                   if not sec["units"][k]]
         pinfo.append({"name": key, "applied": notes, "cop_from": "file" if cop is not None
-                      else "moments"})
+                      else "moments", "warnings": assumed + list(notes)})
     info = {"analog_rate_hz": rate, "n_analog_channels": len(sec["header"]) - 2,
             "n_other_device_channels": n_other, "plates": pinfo, "sub_frames": n_sub,
             "device_gap_samples": int(np.isnan(data).all(axis=1).sum()) if data.size else 0}

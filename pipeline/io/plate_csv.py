@@ -119,7 +119,7 @@ def read_plate_csv(path: str | os.PathLike, /, *,
     ts, notes = plate_series(vals[:, 1:4], vals[:, 4:7], rate=rate, cop_m=cop,
                              cop_min_fz_n=cop_min_fz_n)
     info = {"analog_rate_hz": rate, "n_analog_channels": len(names) - 1, "applied": notes,
-            "start_time_s": float(vals[0, 0])}
+            "start_time_s": float(vals[0, 0]), "warnings": list(notes)}
     return Recording(src, "plate_csv", [ts], {}, None, info)
 
 
@@ -176,9 +176,11 @@ def read_opensim_grf(path: str | os.PathLike, /, *,
         m = np.cross(p, f) + tq  # moment about the lab origin
         ts, notes = plate_series(f, m, rate=rate, cop_m=p[:, :2], cop_min_fz_n=cop_min_fz_n)
         plates.append(ts)
-        pinfo.append({"name": f"ground_force{key}", "applied": ["Y-up -> Z-up"] + notes})
+        pinfo.append({"name": f"ground_force{key}", "applied": ["Y-up -> Z-up"] + notes,
+                      "warnings": list(notes)})
     info = {"analog_rate_hz": rate, "n_analog_channels": len(header) - 1, "plates": pinfo,
-            "start_time_s": float(t[0])}
+            "start_time_s": float(t[0]),
+            "warnings": ["OpenSim GRF columns are y up: turned to the z-up lab frame"]}
     return Recording(src, "opensim_grf", plates, errors, None, info)
 
 

@@ -67,7 +67,7 @@ def sniff(path: str | os.PathLike, /) -> str:
 
 
 def read_recording(path: str | os.PathLike, /, *, kind: str | None = None,
-                   vertical_axis: str | None = None,
+                   vertical_axis: str | None = None, lab_vertical_axis: str | None = None,
                    cop_min_fz_n: float = DEFAULT_COP_MIN_FZ_N) -> Recording:
     """Read any supported file into a :class:`Recording`.
 
@@ -79,13 +79,18 @@ def read_recording(path: str | os.PathLike, /, *, kind: str | None = None,
         Force a reader (a key of :data:`READERS`) instead of sniffing.
     vertical_axis : {'z', '-z'}, optional
         Declared plate z direction (C3D only; other formats have no plate geometry).
+    lab_vertical_axis : {'x', '-x', 'y', '-y', 'z', '-z'}, optional
+        The file's up axis (session.toml ``[lab] vertical_axis``). C3D files are rotated
+        to z up; the CSV formats have fixed frames (Vicon Nexus and the plain plate CSV z
+        up; OpenSim y up, turned by its reader), so only 'z' (or None) is accepted there.
     cop_min_fz_n : float
         Centre of pressure is NaN where ``|Fz|`` is below this, N.
 
     Raises
     ------
     InputError
-        Unknown format, missing or malformed file.
+        Unknown format, missing or malformed file, or a lab vertical axis declared for a
+        format whose frame is fixed.
     """
     kind = kind or sniff(path)
     if kind not in READERS:
@@ -94,6 +99,12 @@ def read_recording(path: str | os.PathLike, /, *, kind: str | None = None,
     kw: dict[str, Any] = {"cop_min_fz_n": cop_min_fz_n}
     if kind == "c3d":
         kw["vertical_axis"] = vertical_axis
+        kw["lab_vertical_axis"] = lab_vertical_axis
+    elif lab_vertical_axis not in (None, "z", "+z"):
+        raise input_error("bad_config", f"[lab] vertical_axis = {lab_vertical_axis!r} applies "
+                          f"to C3D files only: a {kind} file has a fixed frame (z up, or y up "
+                          "turned by its reader); remove the key or give C3D files",
+                          file=str(path), field="lab.vertical_axis")
     return READERS[kind](path, **kw)
 
 

@@ -44,10 +44,15 @@ def error_code(exc: BaseException) -> str:
 
 
 # --------------------------------------------------------------------------- units
-_LENGTH = {"mm": 1e-3, "cm": 1e-2, "m": 1.0, "millimeters": 1e-3, "meters": 1.0}
-_FORCE = {"n": 1.0, "kn": 1e3, "newton": 1.0, "newtons": 1.0}
-_MOMENT = {"nmm": 1e-3, "nm": 1.0, "knm": 1e3, "ncm": 1e-2, "newtonmm": 1e-3,
-           "newtonm": 1.0, "nmeter": 1.0}
+# Spellings as labs' software writes them, compared case-insensitively with blanks, dots,
+# '*', '-' and '_' removed: 'N.mm' = 'Nmm' = 'n*mm'. Old c3d.org files write 'nt' (N),
+# 'ntmm' (N*mm) and 'mete' (a 'meters' cut to four characters).
+_LENGTH = {"mm": 1e-3, "cm": 1e-2, "m": 1.0, "mete": 1.0, "millimeter": 1e-3,
+           "millimeters": 1e-3, "millimetre": 1e-3, "millimetres": 1e-3, "meter": 1.0,
+           "meters": 1.0, "metre": 1.0, "metres": 1.0, "centimeters": 1e-2}
+_FORCE = {"n": 1.0, "nt": 1.0, "kn": 1e3, "newton": 1.0, "newtons": 1.0}
+#: A moment unit is a force unit followed by a length unit ('Nmm', 'ntmm', 'Nmete', 'kNm').
+_MOMENT = {f + ln: fv * lv for f, fv in _FORCE.items() for ln, lv in _LENGTH.items()}
 
 
 def _norm_unit(unit: str) -> str:
@@ -72,13 +77,15 @@ def length_factor(unit: str, /, *, file: str | None = None, field: str | None = 
     InputError
         If the unit is not a length unit.
     """
-    return _factor(_LENGTH, unit, kind="length", expected="mm, cm or m", file=file,
+    return _factor(_LENGTH, unit, kind="length", expected="mm, cm or m (also 'mete', "
+                   "'meters', 'millimeters')", file=file,
                    field=field)
 
 
 def force_factor(unit: str, /, *, file: str | None = None, field: str | None = None) -> float:
     """Factor converting ``unit`` (N, kN) to N. Raises InputError for anything else."""
-    return _factor(_FORCE, unit, kind="force", expected="N or kN", file=file, field=field)
+    return _factor(_FORCE, unit, kind="force", expected="N, 'nt', 'Newtons' or kN", file=file,
+                   field=field)
 
 
 def moment_factor(unit: str, /, *, file: str | None = None, field: str | None = None) -> float:
@@ -89,7 +96,8 @@ def moment_factor(unit: str, /, *, file: str | None = None, field: str | None = 
     InputError
         If the unit is not a moment unit.
     """
-    return _factor(_MOMENT, unit, kind="moment", expected="N*mm or N*m", file=file,
+    return _factor(_MOMENT, unit, kind="moment", expected="N*mm, N.mm, Nmm, 'ntmm' or N*m",
+                   file=file,
                    field=field)
 
 
@@ -113,7 +121,8 @@ def strip_prefix(label: str, /) -> str:
 
 
 def unique_names(labels: Sequence[str], /) -> tuple[list[str], dict[str, str]]:
-    """Make names unique: later duplicates get ``_2``, ``_3``... appended.
+    """Make names unique (later duplicates get ``_2``, ``_3``... appended) and storable
+    (``/`` and NUL become ``_``).
 
     Returns
     -------
@@ -125,15 +134,18 @@ def unique_names(labels: Sequence[str], /) -> tuple[list[str], dict[str, str]]:
     out, renamed = [], {}
     taken = set()
     for lab in labels:
-        name = lab if lab else "unnamed"
+        # '/' would nest HDF5 groups and '.' names the group itself: not a marker name
+        name = lab.replace("/", "_").replace("\0", "_") if lab else "unnamed"
+        if name in (".", ".."):
+            name = name.replace(".", "_")
         if name in taken:
             k = seen.get(name, 1)
             while f"{name}_{k + 1}" in taken:
                 k += 1
             seen[name] = k + 1
-            new = f"{name}_{k + 1}"
-            renamed[new] = lab
-            name = new
+            name = f"{name}_{k + 1}"
+        if name != lab and lab:
+            renamed[name] = lab
         taken.add(name)
         out.append(name)
     return out, renamed
@@ -257,6 +269,60 @@ def rotation_from_vertical_axis(vertical_axis: str, /, *, file: str | None = Non
                       file=file, field="plate.vertical_axis")
 
 
+# --------------------------------------------------------------------------- plausibility
+#: A plate whose largest force component stays below this is unloaded: its axes are not
+#: judged, N (the 0.35 kg dummy at rest weighs 3.4 N; an impact is hundreds of N).
+LOADED_N = 20.0
+
+
+def check_vertical(force: np.ndarray, /, *, plate: int, lab: np.ndarray, chosen_from: str,
+                   min_load_n: float = LOADED_N, file: str | None = None) -> None:
+    """Fail if a horizontal force component exceeds the vertical one on a loaded plate.
+
+    A body on a force plate pushes mostly down: friction keeps the horizontal force
+    below the vertical one. If a horizontal component peaks higher, the lab's vertical
+    was taken wrong (typically a y-up file read as z-up).
+
+    Parameters
+    ----------
+    force : ndarray, shape (n, 3)
+        The plate force in the package's lab frame, N.
+    plate : int
+        1-based plate number (for the message).
+    lab : ndarray, shape (3, 3)
+        The rotation applied (file -> package), to name the file's axes.
+    chosen_from : str
+        How the vertical was chosen (for the message).
+    min_load_n : float
+        A plate whose largest force is below this is unloaded and not judged, N.
+
+    Raises
+    ------
+    InputError
+        ``code='implausible_vertical'``, naming the axis that carries the load and the fix.
+    """
+    f = np.asarray(force, dtype=float)
+    if f.size == 0 or not np.isfinite(f).any():
+        return
+    peaks = np.nanmax(np.abs(f), axis=0)
+    if not np.nanmax(peaks) >= min_load_n:
+        return
+    k = int(np.nanargmax(peaks))
+    if k == 2 or peaks[k] <= peaks[2]:
+        return
+    row = np.asarray(lab, dtype=float)[k]
+    j = int(np.argmax(np.abs(row)))
+    file_axis = ("+" if row[j] >= 0 else "-") + "XYZ"[j]
+    up = file_axis[1].lower()
+    raise input_error("implausible_vertical", f"plate {plate}: the horizontal force "
+                      f"F{'xyz'[k]} (the file's {file_axis} axis) peaks at {peaks[k]:.1f} N, "
+                      f"above the vertical Fz's {peaks[2]:.1f} N, so the lab's vertical axis "
+                      f"is wrong (it was taken from {chosen_from}). The load is carried along "
+                      f"the file's {file_axis[1]} axis: set [lab] vertical_axis = '{up}' (or "
+                      f"'-{up}') in session.toml", file=file, field="lab.vertical_axis")
+
+
+
 # --------------------------------------------------------------------------- recording
 @dataclass(frozen=True)
 class Recording:
@@ -288,8 +354,20 @@ class Recording:
     info: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "plates", tuple(self.plates))
-        object.__setattr__(self, "plate_errors", MappingProxyType(dict(self.plate_errors)))
+        plates, errors = list(self.plates), dict(self.plate_errors)
+        lab = np.asarray(self.info.get("lab_rotation", np.eye(3)), dtype=float)
+        chosen = str(self.info.get("lab_vertical_from", f"the {self.format} format's fixed "
+                                   "frame (z up)"))
+        for i, ts in enumerate(plates):
+            if ts is None or not {"Fx", "Fy", "Fz"} <= set(ts.data):
+                continue
+            try:  # every reader's plates pass the same check: the vertical carries the load
+                check_vertical(np.column_stack([ts["Fx"], ts["Fy"], ts["Fz"]]), plate=i + 1,
+                               lab=lab, chosen_from=chosen, file=self.source)
+            except InputError as exc:
+                plates[i], errors[i] = None, exc
+        object.__setattr__(self, "plates", tuple(plates))
+        object.__setattr__(self, "plate_errors", MappingProxyType(errors))
         object.__setattr__(self, "info", MappingProxyType(dict(self.info)))
 
     @property
@@ -348,4 +426,5 @@ def longest_nan_run(x: np.ndarray, /) -> tuple[int, int]:
 
 __all__ = ["Recording", "plate_series", "rotation_from_corners", "rotation_from_vertical_axis",
            "strip_prefix", "unique_names", "length_factor", "force_factor", "moment_factor",
-           "is_unit", "input_error", "error_code", "longest_nan_run", "DEFAULT_COP_MIN_FZ_N"]
+           "is_unit", "input_error", "error_code", "longest_nan_run", "DEFAULT_COP_MIN_FZ_N",
+           "check_vertical", "LOADED_N"]

@@ -169,7 +169,9 @@ def reproduction(archive_path: str | Path, /) -> str:
         e = v["per_test"][t]
         p = PAPER["table1_n"].get(t, float("nan"))
         L.append(f"| {t} | {_fmt(e['drop_height_m'], 2)} | {_fmt(p)} | {_fmt(e['table1_mean'])} ± "
-                 f"{_fmt(e['table1_std'])} ({int(e['table1_n'])}) | "
+                 f"{_fmt(e['table1_std'])} ({int(e['table1_n'])}"
+                 + (f"; {int(e['table1_n_untrusted'])} flagged by peaks, left out"
+                    if e.get("table1_n_untrusted") else "") + ") | "
                  f"{_fmt(e['measured_peak_poly'])} | {_fmt(_pct(e['table1_mean'], p))} |")
     L.append("")
     # Identified parameters

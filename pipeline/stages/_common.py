@@ -32,6 +32,11 @@ from ..errors import ArchiveError, ConfigError, PipelineError
 from ..io import archive as arc
 from ..model.identification import modal_to_physical
 from ..trial import Trial
+from ._exclusions import NO_MOTION_CAPTURE, exclusions, no_trials_message, require_accepted
+
+__all__ = ["NO_MOTION_CAPTURE", "exclusions", "no_trials_message", "require_accepted",
+           "hash_groups", "skip_if_current", "require_stage", "accepted_ids",
+           "identify_record", "Window", "ArchiveView"]
 
 
 def hash_groups(f: h5py.File, paths: list[str]) -> str:
@@ -255,6 +260,15 @@ class ArchiveView:
         """Accepted trial ids (manifest order), of one test if given."""
         ids = accepted_ids(self.f)
         return ids if test is None else [t for t in ids if self.test_of(t) == test]
+
+    def no_trials_message(self, test: str | None = None, /) -> str:
+        """Why no trial (of ``test``) is accepted (:func:`no_trials_message`)."""
+        return no_trials_message(self.f, test=test)
+
+    def require_accepted(self, test: str | None = None, /, *, stage: str) -> list[str]:
+        """Accepted trial ids (of ``test``), or ArchiveError saying why there are none
+        (:func:`require_accepted`)."""
+        return require_accepted(self.f, stage=stage, test=test)
 
     def by_test(self) -> dict[str, list[str]]:
         """Accepted trial ids grouped by test, in manifest order."""

@@ -178,12 +178,16 @@ def load_problem(f: h5py.File, /, *, config: DiagnoseConfig, identify: IdentifyC
     Raises
     ------
     ArchiveError
-        If an earlier stage has not run, too few trials are usable, or the usable trials
-        were recorded at different plate rates.
+        If screen accepted no trial (the message says how many were excluded and why), an
+        earlier stage has not run, too few trials are usable, or the usable trials were
+        recorded at different plate rates.
     """
     view = _common.ArchiveView(f)
+    # nothing accepted at screen: say so and why, before "represent has not run"
+    view.require_accepted(stage="diagnose")
     ctx = context(view, identify=identify, dt=config.dt)
     test = _ident_test(f, identify)
+    view.require_accepted(test, stage="diagnose")
     rp = f"tests/{test}/represent"
     represented = view.represent(test)
     rep_id = str(represented["representative"])

@@ -79,12 +79,26 @@ def load_problem(f: Any, /, *, config: IdentifyConfig, model: str) -> Problem:
     Raises
     ------
     ArchiveError
-        If a required stage has not run (names the missing group) or inputs are unusable.
+        If a required stage has not run (names the missing group), screen accepted no
+        trial of the identification test (says how many were excluded and why), the cost
+        window holds fewer samples than the model has parameters, or inputs are unusable.
     """
     view = ArchiveView(f)
     test = config.identification_test
+    # no accepted trial of the identification test: say why (screen's verdicts), not
+    # "represent has not run"
+    view.require_accepted(test, stage="identify")
     rep_id = view.representative(test)
     rep = measured_trial(view, rep_id, window_s=config.window_s)
+    n_par = len(ident.LINEAR_NAMES if model == "linear" else ident.BILINEAR_NAMES)
+    if rep.sample_times.size < n_par:
+        # the cost window is in seconds; at a low plate rate it can hold fewer samples
+        # than the model has parameters (10 ms at 100 Hz is one sample)
+        raise ArchiveError(
+            f"the {config.window_s:g} s cost window holds {rep.sample_times.size} samples at "
+            f"{view.trial(rep_id).plate.rate:g} Hz, fewer than the {n_par} parameters of "
+            f"the {model} model: lengthen [identify] window_s", file=view.file,
+            trial=rep_id, field="identify.window_s")
     reps: list[MeasuredTrial] = []
     if config.repetitions:
         reps = [rep if tid == rep_id else measured_trial(view, tid, window_s=config.window_s)

@@ -17,6 +17,14 @@ Estimates (see :mod:`pipeline.dsp`)
 * ``F_max_pulse``: maximum of the fitted continuous pulse model (Kelvin-Voigt pulse through
   the SDOF plate), with its covariance-propagated uncertainty.
 
+Trust (issue 12): each estimate is checked against the samples
+(:func:`~pipeline.dsp.check_estimate`; ``agreement_k``, ``resolved_frac``) and the pulse fit
+needs ``pulse_min_samples`` samples inside the impulse. A failed check stores
+``F_max_<est>_trusted = False`` and a warning naming what disagrees and the likely cause;
+the summary lists the warnings and leaves untrusted estimates out of the Table 1 means
+(``n_untrusted``). With no accepted trial the summary's ``message`` says how many trials
+screen excluded and why (:func:`pipeline.stages._common.no_trials_message`).
+
 Truth comparison: :func:`compare_truth` (CLI ``--truth FILE``) reads a synthetic session's
 ``truth.json`` given explicitly by the user; the stage itself never looks for it.
 """
@@ -81,6 +89,9 @@ def measure(time: np.ndarray, force: np.ndarray, /, *, onset: sig.Onset, config:
     for name, est in (("poly", poly), ("pulse", pulse)):
         if "reason" in est.params:
             notes.append(f"{name}: {est.params['reason']}")
+    trust = _trust(force, ph, poly=poly, poly_sigma=poly_sigma, pulse=pulse, onset=onset,
+                   config=config, rate_hz=1.0 / dt, plate_hz=plate_hz)
+    notes += trust.pop("_notes")
     out = {"t_A": ph.tA, "t_B": ph.tB, "t_C": ph.tC, "t_D": ph.tD,
            "i_A": ph.iA, "i_B": ph.iB, "i_C": ph.iC, "i_D": ph.iD,
            "F_B": ph.FB, "F_C": ph.FC, "baseline_level_N": onset.level,
@@ -92,7 +103,7 @@ def measure(time: np.ndarray, force: np.ndarray, /, *, onset: sig.Onset, config:
            "F_max_pulse": pulse.value, "F_max_pulse_sigma": pulse.sigma,
            "t_max_pulse": pulse.time, "pulse_residual_rms_N": pulse.residual_rms,
            "pulse_params": {k: v for k, v in pulse.params.items() if k != "reason"},
-           "notes": notes}
+           "notes": notes, **trust}
     if "coef_scaled" in poly.params:
         out["poly_coef_scaled"] = np.asarray(poly.params["coef_scaled"])
         out["poly_t_ref"] = poly.params["t_ref"]
@@ -102,6 +113,68 @@ def measure(time: np.ndarray, force: np.ndarray, /, *, onset: sig.Onset, config:
         out["pulse_curve_t"] = np.asarray(pulse.curve_time[::step])
         out["pulse_curve_F"] = np.asarray(pulse.curve_force[::step])
     return out
+
+
+def _trust(force: np.ndarray, ph: sig.Phases, /, *, poly: sig.PeakEstimate,
+           poly_sigma: float, pulse: sig.PeakEstimate, onset: sig.Onset,
+           config: PeaksConfig, rate_hz: float, plate_hz: float) -> dict[str, Any]:
+    """Whether each estimate agrees with the samples, and why not (stored with the peaks).
+
+    See :func:`pipeline.dsp.check_estimate`: an estimate below the sampled maximum by more
+    than ``agreement_k`` deviations, or above it by more than the sampling can hide where
+    the samples resolve the peak, is not trusted; so is a pulse fit with fewer than
+    ``pulse_min_samples`` samples inside the impulse. Each warning says what disagrees and
+    the likely cause (the fit's residual against the noise).
+    """
+    y = np.asarray(force, dtype=float) - onset.level
+    excess = sig.sampled_peak_excess(y, index=ph.iB)
+    resolved = bool(np.isfinite(excess) and 2 * excess <= config.resolved_frac * abs(ph.FB))
+    warnings: list[str] = []
+    trusted = {}
+    noise = onset.sigma
+
+    def misfit(est: sig.PeakEstimate) -> str:
+        rms = est.residual_rms
+        if not np.isfinite(rms) or ph.FB == 0:
+            return ""
+        return (f"; its residual RMS is {rms:.3g} N ({100 * rms / abs(ph.FB):.1f} % of the "
+                f"peak, {rms / max(noise, 1e-300):.3g} x the noise)")
+
+    for name, est, sigma in (("poly", poly, poly_sigma), ("pulse", pulse, pulse.sigma)):
+        if not np.isfinite(est.value):
+            trusted[name] = False  # the reason is already in the notes
+            continue
+        ok, why = sig.check_estimate(est.value, sigma, name=name, sampled_max=ph.FB,
+                                     excess=excess, noise_sigma=noise, k=config.agreement_k,
+                                     resolved_frac=config.resolved_frac)
+        if not ok:
+            if name == "poly":
+                why += (f"; the order-{config.poly_order} polynomial through "
+                        f"{est.fit_time.size} samples cannot follow this pulse"
+                        + misfit(est))
+            else:
+                why += ("; the pulse model (Kelvin-Voigt pulse through the SDOF plate, "
+                        f"plate fitted at {est.params.get('plate_hz', float('nan')):.4g} Hz, "
+                        f"datasheet {plate_hz:.4g} Hz) does not describe this pulse"
+                        + misfit(est))
+            warnings.append(why)
+        trusted[name] = ok
+    n_pulse = int(pulse.params.get("n_pulse", 0))
+    if np.isfinite(pulse.value) and n_pulse < config.pulse_min_samples:
+        trusted["pulse"] = False
+        warnings.append(f"pulse: only {n_pulse} samples inside the impulse (between A and D) "
+                        f"at {rate_hz:.4g} Hz, fewer than the {config.pulse_min_samples} the "
+                        "pulse's shape needs: its peak is not resolved by the samples and its "
+                        "sigma is not meaningful")
+    notes = []
+    if trusted["poly"] and not trusted["pulse"] and np.isfinite(poly.value):
+        # the polynomial's sampling spread is a bootstrap of the fitted pulse
+        notes.append("poly: its sampling-phase spread comes from a pulse fit that is not "
+                     "trusted")
+    return {"_notes": notes,"F_max_poly_trusted": bool(trusted["poly"]),
+            "F_max_pulse_trusted": bool(trusted["pulse"]),
+            "sampled_peak_excess_N": float(excess), "peak_resolved": resolved,
+            "rate_hz": float(rate_hz), "warnings": warnings}
 
 
 def run(archive: str | Path, /, *, config: PeaksConfig, force: bool = False,
@@ -138,6 +211,15 @@ def run(archive: str | Path, /, *, config: PeaksConfig, force: bool = False,
                           field="peaks.poly_samples")
     if config.poly_order < 1:
         raise ConfigError("poly_order must be >= 1", field="peaks.poly_order")
+    if not config.agreement_k > 0:
+        raise ConfigError(f"agreement_k must be > 0, got {config.agreement_k!r}",
+                          field="peaks.agreement_k")
+    if not config.resolved_frac >= 0:
+        raise ConfigError(f"resolved_frac must be >= 0, got {config.resolved_frac!r}",
+                          field="peaks.resolved_frac")
+    if config.pulse_min_samples < 0:
+        raise ConfigError(f"pulse_min_samples must be >= 0, got {config.pulse_min_samples!r}",
+                          field="peaks.pulse_min_samples")
     cfg = cfgmod.as_dict(config)
     with arc.open_read(archive) as f:
         h = _common.hash_groups(f, inputs(f))
@@ -171,10 +253,17 @@ def run(archive: str | Path, /, *, config: PeaksConfig, force: bool = False,
     return {**summary(archive), "skipped": False}
 
 
-def _stats(x: list[float]) -> dict[str, Any]:
-    a = np.asarray([v for v in x if v is not None and np.isfinite(v)], float)
-    return {"mean": float(a.mean()) if a.size else None,
-            "sd": float(a.std(ddof=1)) if a.size > 1 else None, "n": int(a.size)}
+def _stats(x: list[float], trusted: list[bool] | None = None) -> dict[str, Any]:
+    """Mean, SD and n of the finite values (only the trusted ones when flags are given);
+    ``n_untrusted`` counts the finite values left out."""
+    ok = [True] * len(x) if trusted is None else [bool(t) for t in trusted]
+    fin = [v is not None and np.isfinite(v) for v in x]
+    a = np.asarray([v for v, f, t in zip(x, fin, ok) if f and t], float)
+    out = {"mean": float(a.mean()) if a.size else None,
+           "sd": float(a.std(ddof=1)) if a.size > 1 else None, "n": int(a.size)}
+    if trusted is not None:
+        out["n_untrusted"] = int(sum(f and not t for f, t in zip(fin, ok)))
+    return out
 
 
 def summary(archive: str | Path, /) -> dict[str, Any]:
@@ -199,17 +288,25 @@ def summary(archive: str | Path, /) -> dict[str, Any]:
                          **{k: d.get(k) for k in ("t_A", "t_B", "t_C", "t_D", "F_B", "F_C",
                                                   "F_max_poly", "F_max_poly_sigma",
                                                   "F_max_pulse", "F_max_pulse_sigma",
-                                                  "poly_n_fitted")},
-                         "notes": d.get("notes", [])})
+                                                  "poly_n_fitted", "rate_hz")},
+                         # results of before the check are taken as trusted
+                         "F_max_poly_trusted": bool(d.get("F_max_poly_trusted", True)),
+                         "F_max_pulse_trusted": bool(d.get("F_max_pulse_trusted", True)),
+                         "notes": d.get("notes", []), "warnings": d.get("warnings", [])})
+        message = _common.no_trials_message(f) if not rows else None
     table: dict[str, Any] = {}
     for test in sorted({r["test"] for r in rows}):
         sel = [r for r in rows if r["test"] == test]
         hts = sorted({float(r["drop_height_m"]) for r in sel if r["drop_height_m"] is not None})
         table[test] = {"drop_height_m": hts[0] if len(hts) == 1 else hts, "n": len(sel),
-                       "F_max_poly": _stats([r["F_max_poly"] for r in sel]),
-                       "F_max_pulse": _stats([r["F_max_pulse"] for r in sel]),
+                       **{est: _stats([r[est] for r in sel], [r[f"{est}_trusted"] for r in sel])
+                          for est in ("F_max_poly", "F_max_pulse")},
                        "F_B": _stats([r["F_B"] for r in sel])}
-    return {"stage": STAGE, "n_trials": len(rows), "table": table, "trials": rows}
+    out = {"stage": STAGE, "n_trials": len(rows), "table": table, "trials": rows,
+           "warnings": [f"{r['id']}: {w}" for r in rows for w in r["warnings"]]}
+    if message is not None:
+        out["message"] = message
+    return out
 
 
 def compare_truth(summ: dict[str, Any], truth: dict[str, Any], /) -> dict[str, Any]:
@@ -282,20 +379,30 @@ def compare_truth(summ: dict[str, Any], truth: dict[str, Any], /) -> dict[str, A
 
 
 def text(s: dict[str, Any]) -> str:
-    """Table 1 style text for the CLI."""
+    """Table 1 style text for the CLI (with the warnings, or why there is nothing)."""
     lines = [f"peaks: {s['n_trials']} accepted trials"
-             + (" (unchanged, skipped)" if s.get("skipped") else ""),
-             f"{'test':6} {'h (m)':>6} {'n':>3} {'F_max poly (N)':>20} {'F_max pulse (N)':>20}"]
+             + (" (unchanged, skipped)" if s.get("skipped") else "")]
+    if s.get("message"):
+        lines.append(f"  {s['message']}")
+        return "\n".join(lines)
+    lines.append(f"{'test':6} {'h (m)':>6} {'n':>3} {'F_max poly (N)':>20} "
+                 f"{'F_max pulse (N)':>20}")
 
     def ms(d: dict[str, Any]) -> str:
+        bad = f" ({d['n_untrusted']} not trusted)" if d.get("n_untrusted") else ""
         if d["mean"] is None:
-            return "-"
-        return f"{d['mean']:.1f} +- {d['sd']:.1f}" if d["sd"] is not None else f"{d['mean']:.1f}"
+            return "-" + bad
+        return (f"{d['mean']:.1f} +- {d['sd']:.1f}" if d["sd"] is not None
+                else f"{d['mean']:.1f}") + bad
 
     for test, r in s["table"].items():
         h = r["drop_height_m"]
         lines.append(f"{test:6} {h if not isinstance(h, float) else f'{h:.2f}':>6} {r['n']:>3} "
                      f"{ms(r['F_max_poly']):>20} {ms(r['F_max_pulse']):>20}")
+    if s.get("warnings"):
+        lines.append(f"warnings ({len(s['warnings'])}; the estimates named are not trusted "
+                     "and not in the means above):")
+        lines += [f"  {w}" for w in s["warnings"]]
     if "truth" in s:
         lines.append("against truth (estimate - true, N):")
         for test, d in s["truth"]["per_test"].items():

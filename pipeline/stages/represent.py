@@ -123,6 +123,9 @@ def run(archive: str | Path, /, *, config: RepresentConfig, force: bool = False
 def summary(archive: str | Path, /) -> dict[str, Any]:
     """Per test: the representative, its distance, and every trial's distance (N^2).
 
+    With no accepted trial the result has no tests and ``message`` says why
+    (:func:`pipeline.stages._common.no_trials_message`).
+
     Raises
     ------
     ArchiveError
@@ -145,12 +148,18 @@ def summary(archive: str | Path, /) -> dict[str, Any]:
                          "envelope_width_at_peak_N": float(
                              g["upper"][int(np.argmax(mean))] - g["lower"][int(np.argmax(mean))]),
                          "distances_N2": d}
-    return {"stage": STAGE, "tests": out}
+        message = _common.no_trials_message(f) if not _common.accepted_ids(f) else None
+    out_ = {"stage": STAGE, "tests": out}
+    if message is not None:
+        out_["message"] = message
+    return out_
 
 
 def text(s: dict[str, Any]) -> str:
-    """Short text for the CLI."""
+    """Short text for the CLI (or why there is nothing to represent)."""
     lines = ["represent:" + (" (unchanged, skipped)" if s.get("skipped") else "")]
+    if s.get("message"):
+        lines.append(f"  {s['message']}")
     for test, r in s["tests"].items():
         lines.append(f"  {test}: {r['n']} trials, representative {r['representative']} "
                      f"(sum sq. distance {r['representative_distance_N2']:.4g} N^2), mean peak "

@@ -26,6 +26,13 @@ Method
 Verdict: any definite rejection -> 'rejected'; else anything that could not be judged
 (missing markers, no onset) -> 'cannot_judge'; else 'accepted'. Trials that failed at
 ingest are counted as ``failed_at_ingest``; the counts add up to the archive's total.
+
+Plate-only trials (no motion capture): with ``require_markers`` (the default, the paper's
+screen) they are 'cannot_judge' with reason ``missing_markers``. With ``require_markers =
+false`` the angle is not judged (NaN) and limb contact is judged from the plate alone (the
+second rise and, where the plate has COP channels, the COP jump, under
+``limb_plate_rule``): a trial the plate evidence clears is 'accepted' with the reason
+:data:`PLATE_ONLY_REASON` recorded.
 """
 
 from __future__ import annotations
@@ -51,6 +58,9 @@ HEAD = ("LFHD", "RFHD")
 PELVIS = ("LASI", "RASI")
 LIMBS = ("LFIN", "RFIN", "LTOE", "RTOE")
 VERDICTS = ("accepted", "rejected", "cannot_judge")
+PLATE_ONLY_REASON = ("angle not judged: no markers; limb contact judged from the plate "
+                     "alone")
+"""The reason recorded with a plate-only trial accepted under ``require_markers = false``."""
 
 
 def inputs(f: h5py.File) -> list[str]:
@@ -112,6 +122,7 @@ def judge_trial(trial: Trial, /, *, config: ScreenConfig, plate_hz: float,
     t, fz = trial.plate.time, trial.plate["Fz"]
     reasons: list[str] = []
     undecided: list[str] = []
+    notes: list[str] = []  # recorded with an accepted verdict (what was not judged)
     out: dict[str, Any] = {"impact_time_s": float("nan"), "angle_deg": float("nan"),
                            "onset_method": "none"}
     try:
@@ -138,9 +149,15 @@ def judge_trial(trial: Trial, /, *, config: ScreenConfig, plate_hz: float,
                 "pulse_residual_rms_N": pulse_rms, "peak_sample_N": phases.FB})
     # ---- angle
     mk = trial.markers
-    if mk is None:
-        undecided.append("missing_markers: the trial has no motion capture; angle and limb "
-                         "contact cannot be judged from markers")
+    if mk is not None and not mk.data:
+        mk = None  # a marker block without a single marker is no motion capture either
+    plate_only = mk is None and not config.require_markers
+    if mk is None and config.require_markers:
+        undecided.append(f"missing_markers: {_common.NO_MOTION_CAPTURE}; angle and limb "
+                         "contact cannot be judged from markers (set [screen] "
+                         "require_markers = false to accept plate-only trials)")
+    elif mk is None:
+        pass  # plate-only and accepted as such: the angle is not judged (NaN)
     else:
         missing = [m for m in HEAD + PELVIS if m not in mk.data]
         if missing:
@@ -200,15 +217,26 @@ def judge_trial(trial: Trial, /, *, config: ScreenConfig, plate_hz: float,
     if jump:
         ev["fired"].append("plate COP jump")
     rule = config.limb_plate_rule
-    plate_fired = (rule == "both" and rise and jump) or (rule == "either" and (rise or jump))
+    has_cop = "note" not in ev["plate_cop_jump"]
+    # a plate-only trial on a plate without COP channels: the second rise is the only
+    # evidence left, and 'both' cannot require a COP jump that cannot be measured (with
+    # markers, the markers judge and 'both' keeps its meaning)
+    both = rise and (jump or (plate_only and not has_cop))
+    plate_fired = (rule == "both" and both) or (rule == "either" and (rise or jump))
     if marker_fired or plate_fired:
         who = [e for e in ev["fired"]]
         reasons.append(f"limb_contact: within {config.limb_window_s * 1e3:g} ms of the head "
                        f"impact ({'; '.join(who)})")
+    elif plate_only and rule != "none":
+        notes.append(PLATE_ONLY_REASON)
+        ev["judged_by"] = "plate alone"
+    elif plate_only:
+        undecided.append("missing_markers: the trial has no motion capture and "
+                         "limb_plate_rule = 'none' lets only markers judge limb contact")
     elif limb_missing:
         undecided.append(f"missing_markers: limb markers {', '.join(limb_missing)} missing in "
                          "the limb window; limb contact cannot be excluded")
-    return _verdict(out, reasons, undecided, ev)
+    return _verdict(out, reasons, undecided, ev, notes)
 
 
 def _tare(trial: Trial, res: dict[str, Any], config: ScreenConfig) -> dict[str, Any]:
@@ -241,10 +269,12 @@ def _with_time(onset: sig.Onset, t0: float) -> sig.Onset:
 
 
 def _verdict(out: dict[str, Any], reasons: list[str], undecided: list[str],
-             ev: dict[str, Any]) -> dict[str, Any]:
+             ev: dict[str, Any], notes: list[str] = ()) -> dict[str, Any]:
     verdict = "rejected" if reasons else ("cannot_judge" if undecided else "accepted")
+    # an accepted trial keeps the notes of what was not judged (a plate-only trial); a
+    # refused one lists why it was refused first, then those notes
     out.update({"accepted": verdict == "accepted", "verdict": verdict,
-                "reasons": reasons + undecided, "limb_evidence": ev})
+                "reasons": reasons + undecided + list(notes), "limb_evidence": ev})
     return out
 
 
@@ -349,7 +379,9 @@ def text(s: dict[str, Any]) -> str:
     for code, n in sorted(s["reasons"].items()):
         lines.append(f"  {code}: {n}")
     for r in s["trials"]:
-        if r["verdict"] != "accepted":
+        # refused trials, and accepted ones with something recorded (plate-only: the
+        # angle not judged)
+        if r["verdict"] != "accepted" or r["reasons"]:
             ang = r["angle_deg"]
             lines.append(f"  {r['id']}: {r['verdict']}"
                          + (f" (angle {ang:.1f} deg)" if isinstance(ang, float) and

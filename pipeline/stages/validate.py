@@ -80,7 +80,9 @@ def _peaks(view: ArchiveView, tid: str) -> dict[str, float]:
     if "peaks" not in view.f["trials"][tid]:
         return {}
     p = view.peaks(tid)
-    return {k: float(p[k]) for k in ("F_max_poly", "F_B", "F_max_pulse") if k in p}
+    out = {k: float(p[k]) for k in ("F_max_poly", "F_B", "F_max_pulse") if k in p}
+    out["poly_trusted"] = bool(p.get("F_max_poly_trusted", True))
+    return out
 
 
 def validate_archive(f: Any, /, *, config: ValidateConfig) -> dict[str, Any]:
@@ -89,11 +91,14 @@ def validate_archive(f: Any, /, *, config: ValidateConfig) -> dict[str, Any]:
     Raises
     ------
     ArchiveError
-        If identify or represent has not run, the identified models were made with
+        If screen accepted no trial (the message says how many were excluded and why),
+        identify or represent has not run, the identified models were made with
         different ``identification_test``, ``g``, ``dt`` or ``coupling``, or a trial is
         unusable.
     """
     view = ArchiveView(f)
+    # nothing accepted at screen: say so and why, before "identify has not run"
+    view.require_accepted(stage="validate")
     surface, dummy = view.surface, view.dummy_mass_kg
     models = _models(f)
     if not models:
@@ -133,8 +138,10 @@ def validate_archive(f: Any, /, *, config: ValidateConfig) -> dict[str, Any]:
         mt = view.window(rep, start_s=0.0, stop_s=config.window_s, open_start=True)
         shown = view.window(rep, start_s=-0.005, stop_s=config.duration_s)
         pk = _peaks(view, rep)
-        polys = [p["F_max_poly"] for p in (_peaks(view, x) for x in view.accepted(t))
-                 if "F_max_poly" in p]
+        # as in the peaks summary: an estimate peaks flagged (it disagrees with the sampled
+        # maximum beyond its uncertainty) is left out of the Table 1 mean
+        all_peaks = [p for p in (_peaks(view, x) for x in view.accepted(t)) if "F_max_poly" in p]
+        polys = [p["F_max_poly"] for p in all_peaks if p["poly_trusted"]]
         v = math.sqrt(2 * idc.g * mt.drop_height_m)
         entry: dict[str, Any] = {
             "trial": rep, "drop_height_m": mt.drop_height_m, "impact_velocity": v,
@@ -143,7 +150,8 @@ def validate_archive(f: Any, /, *, config: ValidateConfig) -> dict[str, Any]:
             "measured_peak_sampled": float(np.max(mt.force)),
             "table1_mean": float(np.mean(polys)) if polys else float("nan"),
             "table1_std": float(np.std(polys, ddof=1)) if len(polys) > 1 else float("nan"),
-            "table1_n": len(polys),
+            "table1_n": len(polys), "table1_n_untrusted": len(all_peaks) - len(polys),
+            "measured_peak_poly_trusted": pk.get("poly_trusted", True),
             "measured_t": shown.t, "measured_f": shown.force,
             "samples_t": mt.t, "samples_f": mt.force}
         entry["models"] = ident.compare_models(
