@@ -498,3 +498,18 @@ def test_ingest_passes_its_limits_to_the_worker(crash_session, tmp_path):
                        r"memory cap of 1 MiB \(\[ingest\] read_memory_mb\) is below"):
         ingest.run(crash_session[0], out=out, config=IngestConfig(read_memory_mb=1))
     assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_a_script_without_a_main_guard_can_ingest(tmp_path):
+    """The worker does not re-run the caller's script: a plain top-level script works."""
+    root = make_session(tmp_path / "session")
+    script = tmp_path / "plain.py"
+    script.write_text(textwrap.dedent(f"""\
+        from pipeline.stages import ingest
+        s = ingest.run({str(root)!r}, out={str(tmp_path / 'a.h5')!r})
+        print("READ", s["read"])
+    """))
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                         timeout=120, env={**os.environ, "PIPELINE_PROGRESS": "0"})
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.count("READ 3") == 1  # printed once: the script ran once

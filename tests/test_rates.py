@@ -257,3 +257,42 @@ def test_100hz_stages_flag_the_pulse_and_identify_refuses_one_sample(tmp_path):
     with pytest.raises(ArchiveError, match=r"the 0.01 s cost window holds 1 samples at 100 "
                                            r"Hz, fewer than the 3 parameters"):
         identify.run(path, config=IdentifyConfig(repetitions=False), model="linear")
+
+
+@pytest.mark.parametrize("rate", [5000.0, 20000.0])
+def test_identify_and_diagnose_at_5_and_20_khz(tmp_path, rate):
+    """The whole chain at the plate's own rate (issue 12): a synthetic session (a more
+    detailed generator than the fitted model: in-situ plate, trial-to-trial body scatter,
+    quantisation) through ingest ... identify and diagnose, every window in seconds."""
+    import json
+
+    from pipeline import config as cfgmod
+    from pipeline.stages import diagnose, ingest
+    from pipeline.synth import SynthConfig, generate
+
+    session = generate(tmp_path / "session", seed=21, effects={}, tests=["T02", "T04"],
+                       repetitions=4, config=SynthConfig(plate_rate_hz=rate))
+    archive = tmp_path / "archive.h5"
+    cfg = cfgmod.from_dict({"diagnose": {"popsize": 6, "maxiter": 15, "refine_maxiter": 60,
+                                         "max_effects": 1, "jobs": 1, "ident_trials": 2,
+                                         "candidates": ["sensor_bandwidth"]},
+                            "peaks": {"bootstrap_n": 4}})
+    ingest.run(session, out=archive, config=cfg.ingest)
+    assert screen.run(archive, config=cfg.screen)["accepted"] == 8
+    s = peaks.run(archive, config=cfg.peaks)
+    assert s["warnings"] == []  # every estimate agrees with the sampled maximum
+    represent.run(archive, config=cfg.represent)
+    ic = IdentifyConfig(mass_range_frac=(0.3, 0.9), freq_range_hz=(20.0, 150.0),
+                        zeta_range=(0.05, 0.5), mass_step_frac=0.05, freq_step_hz=5.0,
+                        zeta_step=0.05, repetitions=False)
+    si = identify.run(archive, config=ic, model="linear")
+    assert si["n_samples"] == round(ic.window_s * rate)
+    body = json.loads((session / "truth.json").read_text())["body_nominal"]
+    p = si["parameters"]  # within a grid step (and the trial-to-trial scatter)
+    assert_allclose(p["mass_frac"], body["mass_kg"] / 0.35, atol=0.05)
+    assert_allclose(p["freq_hz"], body["frequency_hz"], atol=5.0)
+    assert_allclose(p["zeta"], body["damping_ratio"], atol=0.05)
+    d = diagnose.run(archive, config=cfg.diagnose, identify=cfg.identify)
+    assert d["settings"]["rate"] == rate and d["located"]["rate_hz"] == rate
+    per_trial = (cfg.diagnose.pre_s + cfg.diagnose.eval_window_s) * rate
+    assert d["gap"]["n_samples"] / d["gap"]["n_trials"] == pytest.approx(per_trial, abs=1)

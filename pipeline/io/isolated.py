@@ -50,9 +50,10 @@ import signal
 import sys
 import time
 import traceback
+from contextlib import contextmanager
 from multiprocessing.connection import Connection, wait
 from types import MappingProxyType, TracebackType
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -206,6 +207,30 @@ def _signal_text(exitcode: int | None) -> str:
     return f"exit status {exitcode}"
 
 
+@contextmanager
+def _main_module_hidden() -> Iterator[None]:
+    """Start a process without making it re-run the caller's script.
+
+    A "forkserver" or "spawn" child imports the parent's ``__main__`` from its path, so a
+    plain script that calls ``ingest.run`` at top level (no ``if __name__ ==
+    "__main__"`` guard) would run again in the worker and fail. The worker needs nothing
+    from ``__main__`` (its target is importable by module name), so the path is hidden
+    while the process starts.
+    """
+    main = sys.modules.get("__main__")
+    saved = {k: getattr(main, k) for k in ("__file__", "__spec__") if hasattr(main, k)}
+    try:
+        for k in saved:
+            if k == "__file__":
+                delattr(main, k)
+            else:
+                setattr(main, k, None)
+        yield
+    finally:
+        for k, v in saved.items():
+            setattr(main, k, v)
+
+
 class IsolatedReader:
     """Read files in a worker process that is restarted when it dies.
 
@@ -308,7 +333,8 @@ class IsolatedReader:
         proc = self._ctx.Process(target=_serve, args=(child, self.target, mem), daemon=True,
                                  name="pipeline-reader")
         try:
-            proc.start()
+            with _main_module_hidden():
+                proc.start()
         except (OSError, EOFError, RuntimeError, pickle.PicklingError, TypeError,
                 AttributeError) as exc:
             parent.close()
