@@ -74,7 +74,9 @@ DSP_SRC := $(shell find pipeline/dsp -name '*.py' 2>/dev/null | sort)
 REPORT_SRC := $(shell find pipeline/reporting -name '*.py' 2>/dev/null | sort)
 FLOORS_FIG_SRC := $(wildcard pipeline/reporting/floors.py pipeline/reporting/plotting.py)
 stage_src = $(wildcard pipeline/stages/$(1).py)
-stage_cmd = $(PIPELINE) run $(SESSION) --out $(OUT) --only $(1) $(RUN_ARGS)
+# One line per stage while make runs; on a failure the summary table (then make stops).
+stage_cmd = $(PIPELINE) run $(SESSION) --out $(OUT) --only $(1) --brief $(RUN_ARGS) \
+	|| { $(PIPELINE) run-summary --out $(OUT); exit 1; }
 
 # Which session and which config file the stamps belong to: each key file is rewritten (at
 # parse time) only when SESSION or CONFIG differ from the last run into this OUT, so
@@ -86,7 +88,10 @@ _keys := $(call set_key,session-key,$(abspath $(SESSION)))$(call set_key,config-
 	$(CONFIG),$(abspath $(CONFIG)),defaults))
 endif
 
-run: $(STAMPS)/export $(STAMPS)/report
+# The same summary table as `pipeline run` (stage, status, time, key result, warnings),
+# read from the stamps, printed even when make had nothing to do.
+run: $(STAMPS)/export $(STAMPS)/tables $(STAMPS)/report
+	@$(PIPELINE) run-summary --out $(OUT)
 
 stage-%: $(STAMPS)/%
 	@:
@@ -108,13 +113,19 @@ $(STAMPS)/validate: $(STAMPS)/identify $(call stage_src,validate) $(MODEL_SRC)
 # running at the same time under make -j without making diagnose depend on validate.
 $(STAMPS)/diagnose: $(STAMPS)/identify $(call stage_src,diagnose) $(MODEL_SRC) | $(STAMPS)/validate
 	$(call stage_cmd,diagnose)
+# tables rewrites archive.h5 too: after validate and diagnose, never beside them
+$(STAMPS)/tables: $(STAMPS)/validate $(STAMPS)/diagnose $(call stage_src,tables) \
+		$(wildcard schemas/tables.schema.json)
+	$(call stage_cmd,tables)
 $(STAMPS)/floors: $(STAMP) $(STAMPS)/config-key $(BASE_SRC) $(call stage_src,floors) $(MODEL_SRC) \
 		$(FLOORS_FIG_SRC)
 	$(call stage_cmd,floors)
 $(STAMPS)/export: $(STAMPS)/validate $(STAMPS)/diagnose $(call stage_src,export) \
-		pipeline/io/mcaplog.py $(wildcard schemas/mcap/*.json)
+		pipeline/io/mcaplog.py pipeline/stages/_mcap_channels.py $(wildcard schemas/mcap/*.json) \
+		| $(STAMPS)/tables
 	$(call stage_cmd,export)
-$(STAMPS)/report: $(STAMPS)/validate $(STAMPS)/diagnose $(STAMPS)/floors $(REPORT_SRC)
+$(STAMPS)/report: $(STAMPS)/validate $(STAMPS)/diagnose $(STAMPS)/tables $(STAMPS)/floors \
+		$(REPORT_SRC)
 	$(call stage_cmd,report)
 
 verify: $(STAMPS)/report

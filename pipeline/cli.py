@@ -1,11 +1,22 @@
 """Command-line interface: one command per stage.
 
 This module only parses arguments, calls a stage, prints its summary (as one JSON document
-on stdout with ``--json``) and turns library errors into a clear message and exit code 1.
+on stdout with ``--json``) and turns library errors into a clear message.
+
+The contract of every command:
+
+* success: the summary on stdout (text, or one JSON document with ``--json``); progress
+  on stderr; exit code 0;
+* failure: a one-line ``error: ...`` on stderr and, with ``--json``, one JSON document on
+  stdout (:func:`error_document`: ``{"ok": false, "error": {"code", "type", "message",
+  "file", "trial", "field"}}``); exit code 1 (2 for a bad command line or config value);
+  a bug (any other exception) prints the document with code ``internal_error`` too and
+  then its traceback.
 """
 
 from __future__ import annotations
 
+import errno as _errno
 import functools
 import json
 import sys
@@ -13,11 +24,109 @@ from pathlib import Path
 from typing import Annotated, Any, Callable, Optional
 
 import typer
+from typer.core import TyperGroup
 
 from . import __version__
-from .errors import ConfigError, PipelineError
+from .errors import ArchiveError, ConfigError, InputError, ModelError, PipelineError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+#: Exit codes: a refused input or a failed stage, and a bad command line or config value.
+EXIT_FAILED, EXIT_USAGE = 1, 2
+
+
+def _click_class(name: str) -> type:
+    """click's exception class ``name``, from typer's own click (typer >= 0.16 carries one
+    inside; older typer uses the click package): found through ``typer.BadParameter``."""
+    return next(c for c in typer.BadParameter.__mro__ if c.__name__ == name)
+
+
+_ClickException = _click_class("ClickException")
+_UsageError = _click_class("UsageError")
+
+#: The error ``code`` of each error class without a code of its own.
+_CODES = ((InputError, "input_error"), (ConfigError, "config_error"),
+          (ArchiveError, "archive_error"), (ModelError, "model_error"),
+          (PipelineError, "pipeline_error"))
+
+
+def error_document(exc: BaseException, /) -> dict[str, Any]:
+    """The JSON document a failing command prints on stdout with ``--json``.
+
+    ``{"ok": false, "error": {"code", "type", "message", "file", "trial", "field"}}``:
+    ``code`` is the error's own machine-readable code (ingest's, e.g. ``missing_file``) or
+    its kind (``input_error``, ``config_error``, ``archive_error``, ``model_error``,
+    ``os_error``, ``usage_error``, ``internal_error``); ``message`` is what was wrong
+    without the location; ``file``, ``trial`` and ``field`` locate it (null when not
+    known).
+    """
+    err: dict[str, Any] = {"code": None, "type": type(exc).__name__,
+                           "message": str(getattr(exc, "detail", None) or exc),
+                           "file": None, "trial": None, "field": None}
+    for key in ("file", "trial", "field"):
+        if getattr(exc, key, None) is not None:
+            err[key] = str(getattr(exc, key))
+    code = getattr(exc, "code", None)
+    if isinstance(code, str) and code:
+        err["code"] = code
+    elif isinstance(exc, _UsageError):
+        err["code"] = "usage_error"
+        err["message"] = exc.format_message()
+        param = getattr(exc, "param", None)
+        if param is not None and getattr(param, "opts", None):
+            err["field"] = param.opts[0]
+    elif isinstance(exc, OSError):
+        err["code"] = "os_error"
+        err["message"] = exc.strerror or str(exc)
+        if exc.errno is not None:
+            err["errno"] = _errno.errorcode.get(exc.errno, str(exc.errno))
+        if exc.filename is not None:
+            err["file"] = str(exc.filename)
+    else:
+        err["code"] = next((c for cls, c in _CODES if isinstance(exc, cls)),
+                           "internal_error")
+    return {"ok": False, "error": err}
+
+
+def _json_failure(exc: BaseException) -> None:
+    """With --json a failure is still one JSON document on stdout."""
+    sys.stdout.write(json.dumps(error_document(exc), indent=2) + "\n")
+    sys.stdout.flush()
+
+
+def _wants_json(args: list[str]) -> bool:
+    return "--json" in args[: args.index("--")] if "--" in args else "--json" in args
+
+
+class _Group(TyperGroup):
+    """The top-level command group: with ``--json`` on the command line, a command line
+    that click refuses (a missing argument, a bad option value) is one JSON error document
+    on stdout too, and so is a bug."""
+
+    def main(self, args: Any = None, prog_name: Any = None, complete_var: Any = None,
+             standalone_mode: bool = True, **extra: Any) -> Any:
+        argv = list(sys.argv[1:] if args is None else args)
+        if not standalone_mode or not _wants_json(argv):
+            return super().main(args=args, prog_name=prog_name, complete_var=complete_var,
+                                standalone_mode=standalone_mode, **extra)
+        try:
+            rv = super().main(args=argv, prog_name=prog_name, complete_var=complete_var,
+                              standalone_mode=False, **extra)
+        except _ClickException as exc:
+            _json_failure(exc)
+            exc.show()
+            sys.exit(exc.exit_code)
+        except typer.Abort:
+            aborted = InputError("aborted")
+            aborted.code = "aborted"  # type: ignore[attr-defined]
+            _json_failure(aborted)
+            typer.echo("Aborted!", err=True)
+            sys.exit(EXIT_FAILED)
+        except Exception as exc:  # a bug: still one document, then the traceback
+            _json_failure(exc)
+            raise
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, cls=_Group,
                   help="Impact biomechanics pipeline: falls onto force plates and floors.")
 
 # The options every command shares, declared once.
@@ -61,7 +170,8 @@ def _plain(summary: Any, indent: int = 0) -> str:
 
 
 def guarded(fn: Callable) -> Callable:
-    """Map library errors to a one-line message and exit code 1 (BadParameter for config)."""
+    """Map library errors to a one-line message and exit code 1 (2 for config), and with
+    ``--json`` to one JSON error document on stdout (:func:`error_document`)."""
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -72,26 +182,15 @@ def guarded(fn: Callable) -> Callable:
             if as_json:
                 _json_failure(exc)
                 typer.echo(f"error: {exc}", err=True)
-                raise typer.Exit(2) from None
+                raise typer.Exit(EXIT_USAGE) from None
             raise typer.BadParameter(str(exc)) from None
         except (PipelineError, OSError) as exc:
             if as_json:
                 _json_failure(exc)
             typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(1) from None
+            raise typer.Exit(EXIT_FAILED) from None
 
     return wrapper
-
-
-def _json_failure(exc: Exception) -> None:
-    """With --json a failure is still one JSON document on stdout."""
-    err = {"type": type(exc).__name__, "message": getattr(exc, "detail", str(exc))}
-    for key in ("file", "trial", "field"):
-        if getattr(exc, key, None) is not None:
-            err[key] = str(getattr(exc, key))
-    if isinstance(exc, OSError) and exc.filename is not None:
-        err["file"] = str(exc.filename)
-    sys.stdout.write(json.dumps({"ok": False, "error": err}, indent=2) + "\n")
 
 
 def _version(value: bool) -> None:
@@ -201,17 +300,56 @@ def run_cmd(session: Path = typer.Argument(..., help="Session folder."),
             only: Optional[str] = typer.Option(None, "--only", help="Run only this stage."),
             config: ConfigOpt = None,
             force: ForceOpt = False,
+            brief: bool = typer.Option(False, "--brief", help="One line per stage instead "
+                                       "of the summary table (make run prints the table "
+                                       "once, at the end: `pipeline run-summary`)."),
             as_json: JsonOpt = False
             ) -> None:
-    """Run every stage in order (ingest ... report); unchanged stages are skipped."""
+    """Run every stage in order (ingest ... report); unchanged stages are skipped.
+
+    Ends with one summary table: stage, status, time, key result, warnings.
+    """
     from . import config as cfgmod
     from .workflows import run as runmod
 
     result = runmod.run(session, out=out, config=cfgmod.load(config), from_stage=from_stage,
                         to_stage=to_stage, only=only, force=force)
-    emit(result, as_json=as_json, text=runmod.text)
     if not result["ok"]:
-        raise typer.Exit(1)
+        _stage_error(result)
+    emit(result, as_json=as_json, text=runmod.brief if brief else runmod.text)
+    if not result["ok"]:
+        raise typer.Exit(EXIT_FAILED)
+
+
+def _stage_error(result: dict[str, Any]) -> None:
+    """A run that did not complete carries the error document's ``error`` too: the
+    first failed stage's (its stage named), else why a stage was not run."""
+    bad = [e for e in result["stages"] if e["status"] in ("failed", "not run")]
+    first = next((e for e in bad if e["status"] == "failed"), bad[0] if bad else None)
+    if first is None:
+        return
+    err = dict(first.get("error") or {"code": "not_run", "type": "NotRun",
+                                      "message": first.get("reason", ""), "file": None,
+                                      "trial": None, "field": None})
+    err["stage"] = first["stage"]
+    result["error"] = err
+
+
+@app.command("run-summary")
+@guarded
+def run_summary_cmd(out: Path = typer.Option(..., "--out", help="Output folder of "
+                                             "`pipeline run` / `make run`."),
+                    as_json: JsonOpt = False
+                    ) -> None:
+    """The summary table of the last run into OUT, from its stamps (``make run``'s end)."""
+    from .workflows import run as runmod
+
+    result = runmod.summary_from_stamps(out)
+    if not result["ok"]:
+        _stage_error(result)
+    emit(result, as_json=as_json, text=runmod.table)
+    if not result["ok"]:
+        raise typer.Exit(EXIT_FAILED)
 
 
 # --------------------------------------------------------------------------- export-mcap
@@ -357,7 +495,22 @@ def identify_cmd(archive: ArchiveArg,
     from .stages import identify
 
     emit(identify.run(archive, config=cfgmod.load(config).identify, model=model, force=force,
-                      scheduler=scheduler, jobs=jobs), as_json=as_json)
+                      scheduler=scheduler, jobs=jobs), as_json=as_json, text=identify.text)
+
+
+# --------------------------------------------------------------------------- tables
+@app.command("tables")
+@guarded
+def tables_cmd(archive: ArchiveArg,
+               out: Path = typer.Option(..., "--out", help="Folder for the CSV files (one "
+                                        "per table; `pipeline run` uses OUT/tables)."),
+               force: ForceOpt = False,
+               as_json: JsonOpt = False
+               ) -> None:
+    """Tidy tables with units: /tables in the archive and one CSV per table in OUT."""
+    from .stages import tables
+
+    emit(tables.run(archive, out=out, force=force), as_json=as_json, text=tables.text)
 
 
 # --------------------------------------------------------------------------- validate
@@ -582,12 +735,19 @@ def diagnose_check_cmd(
 @guarded
 def reproduction_cmd(
         archive: Path = typer.Argument(..., help="Session archive after `pipeline run`."),
-        floors_archive: Path = typer.Option(Path("out/floors.h5"), "--floors",
-                                            help="The floors study archive."),
-        out: Path = typer.Option(Path("docs/reproduction.md"), "--out",
-                                 help="Markdown file to write.")) -> None:
+        floors_archive: Optional[Path] = typer.Option(
+            None, "--floors", help="The floors study archive (default: floors.h5 beside "
+                                   "the session archive)."),
+        out: Optional[Path] = typer.Option(
+            None, "--out", help="Markdown file to write (default: reproduction.md beside "
+                                "the session archive, e.g. out/reproduction.md; `make "
+                                "reproduction` writes docs/reproduction.md)."),
+        as_json: JsonOpt = False) -> None:
     """Write the reproduction report: this project's numbers beside the paper's."""
     from .reporting import markdown as reproduction
 
-    path = reproduction.write(archive, out, floors_archive=floors_archive)
-    typer.echo(f"wrote {path}")
+    floors_archive = floors_archive or archive.parent / "floors.h5"
+    path = reproduction.write(archive, out or archive.parent / "reproduction.md",
+                              floors_archive=floors_archive)
+    emit({"out": str(path), "archive": str(archive), "floors": str(floors_archive)},
+         as_json=as_json, text=lambda r: f"wrote {r['out']}")

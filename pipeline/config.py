@@ -386,10 +386,16 @@ class ExportConfig:
 class ReportConfig:
     """The HTML report (``pipeline report``)."""
 
-    dpi: int = 90
-    """Resolution of the PNG figures."""
+    dpi: int = 150
+    """Resolution of the PNG figures, dpi (at least 150; an SVG is written beside each)."""
     max_trials_table: int = 400
     """At most this many rows in the per-trial screening table."""
+
+    def __post_init__(self) -> None:
+        # 150 dpi is the floor for figures a reader can zoom into (reporting.plotting.MIN_DPI)
+        if isinstance(self.dpi, bool) or not isinstance(self.dpi, int) or self.dpi < 150:
+            raise ConfigError(f"dpi must be a whole number of at least 150, got {self.dpi!r}",
+                              field="report.dpi")
 
 
 @dataclass(frozen=True)

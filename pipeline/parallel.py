@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import socket
 from typing import Any, Callable, Iterator, Sequence
 
 from .errors import ConfigError, PipelineError
@@ -170,6 +171,7 @@ def mapper(scheduler: Any = None, /, *, jobs: int | None = None,
                                    processes=True, dashboard_address=None)
             client = Client(cluster)
         else:
+            _probe(scheduler)
             client = Client(scheduler, timeout="20s")
     except (OSError, TimeoutError, ValueError) as exc:  # ValueError: unknown address scheme
         if cluster is not None:
@@ -182,6 +184,19 @@ def mapper(scheduler: Any = None, /, *, jobs: int | None = None,
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _probe(address: str, /) -> None:
+    """Fail at once when nothing listens at a tcp:// address (dask's client would retry
+    for its whole timeout before saying so)."""
+    if not address.startswith("tcp://"):
+        return
+    host, _, port = address[len("tcp://"):].rpartition(":")
+    if not port.isdigit():
+        return
+    with socket.socket(socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET) as s:
+        s.settimeout(5.0)
+        s.connect((host.strip("[]") or "127.0.0.1", int(port)))  # OSError if refused
 
 
 def _client_workers(client: Any) -> int:

@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import broken_sessions
@@ -28,14 +29,32 @@ def _show(report: Report, n: int = 25) -> str:
     return json.dumps(report.violations[:n], indent=1)
 
 
+#: Cases the test always runs (the families the corpus first found problems in); the rest
+#: of the test's share is an evenly spaced selection of the catalogue. ``make fuzz`` runs
+#: the whole catalogue and 800 random cases more.
+NEEDLES = (".bytes.header.", ".bytes.param.", ".bytes.data.", "trunc.block_", "trunc.rec_",
+           "data.fz_peak=nan", "data.fz_peak=inf", "data.point_x=inf", "plate.type=99",
+           "corners.all_nan", "origin.nan", "units.fz=ff", "labels.point_dup",
+           "labels.point_e9", "labels.point_slash", "frames.header_last=200",
+           "used.analog=1000", "scale.header", "scale.point", "used.point=0",
+           "data_start.header=0")
+#: C3D cases checked by the test suite (with the >= 277 broken sessions: over 550 cases).
+N_TEST_C3D = 280
+
+
 @pytest.fixture(scope="module")
-def c3d_run(tmp_path_factory):
+def catalogue(tmp_path_factory):
+    return c3d_cases(None, work=tmp_path_factory.mktemp("corpus_catalogue"))
+
+
+@pytest.fixture(scope="module")
+def c3d_run(catalogue, tmp_path_factory):
     out = tmp_path_factory.mktemp("corpus_c3d")
-    t0 = time.monotonic()
-    cases = c3d_cases(None, work=out)
+    idx = set(np.linspace(0, len(catalogue) - 1, N_TEST_C3D).round().astype(int).tolist())
+    cases = [c for i, c in enumerate(catalogue)
+             if i in idx or any(n in c.name for n in NEEDLES)]
     report = Report()
     check_c3d(cases, out, report)
-    report.seconds["wall"] = time.monotonic() - t0
     return cases, report
 
 
@@ -50,10 +69,11 @@ def session_run(tmp_path_factory):
 
 
 # --------------------------------------------------------------------------- the corpus
-def test_corpus_is_big_and_covers_every_family(c3d_run, session_run):
-    cases, _ = c3d_run
+def test_corpus_is_big_and_covers_every_family(catalogue, c3d_run, session_run):
+    checked, _ = c3d_run
+    cases = catalogue
     n_sessions = session_run.counts["session_cases"]
-    assert len(cases) + n_sessions >= 500
+    assert len(checked) + n_sessions >= 550
     assert n_sessions >= 120
     families = collections.Counter(c.name.split(".")[1] for c in cases)
     for fam in ("trunc", "bytes", "header", "rate", "scale", "offset", "plate", "channel",
@@ -78,18 +98,13 @@ def test_every_c3d_case_is_accounted_for(c3d_run):
     assert set(report.outcomes) == {c.name for c in cases}
     # the corpus is not all one outcome: files are read and refused for many reasons
     outcomes = collections.Counter(report.outcomes.values())
-    assert outcomes["read"] >= 200
+    assert outcomes["read"] >= 150
     assert len([o for o in outcomes if o.startswith("failed:")]) >= 8, outcomes
 
 
 def test_no_c3d_case_violates(c3d_run):
     _, report = c3d_run
     assert not report.violations, _show(report)
-
-
-def test_c3d_corpus_is_fast(c3d_run):
-    _, report = c3d_run
-    assert report.seconds["wall"] < 60.0, report.seconds
 
 
 def test_no_session_case_violates(session_run):

@@ -448,14 +448,16 @@ def crash_session(tmp_path_factory):
         if fate is not None:
             src.unlink()
             return root, *{"crash": ("reader_crashed", "reader crashed (signal 11, SIGSEGV)"),
-                           "hang": ("reader_timeout", "reader did not finish within 3 s"),
+                           "hang": ("reader_timeout", "reader did not finish within 30 s"),
                            "oom": ("reader_out_of_memory", "reader ran out of memory (cap "
                                    "4096 MiB)")}[fate]
     pytest.fail(f"none of the damages {DAMAGES} crashes or hangs the C3D reader any more: "
                 "add one that does (the worker tests above still cover the containment)")
 
 
-CFG_E2E = IngestConfig(read_timeout_s=3.0)
+# longer than HANG_S, so a runaway the oracle saw end in MemoryError ends so here too,
+# even on a loaded machine
+CFG_E2E = IngestConfig(read_timeout_s=30.0)
 
 
 def test_ingest_archives_the_good_trials_around_a_reader_crash(crash_session, tmp_path):
@@ -480,7 +482,7 @@ def test_cli_ingest_exits_0_with_the_crash_recorded(crash_session, tmp_path):
     root, code, _ = crash_session
     exe = Path(sys.executable).with_name("pipeline")
     cfg = tmp_path / "cfg.toml"
-    cfg.write_text("[ingest]\nread_timeout_s = 3.0\n")
+    cfg.write_text("[ingest]\nread_timeout_s = 30.0\n")
     res = subprocess.run([str(exe), "ingest", str(root), "--out", str(tmp_path / "a.h5"),
                           "--config", str(cfg), "--json"], capture_output=True, text=True,
                          timeout=120, env={**os.environ, "PIPELINE_PROGRESS": "0"})

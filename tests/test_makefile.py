@@ -20,12 +20,17 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SESSION_STAGES = ["ingest", "screen", "peaks", "represent", "identify", "validate",
-                  "diagnose"]
+                  "diagnose", "tables"]
 ALL = SESSION_STAGES + ["floors", "export", "report"]
 
 FAKE = """#!/bin/sh
-# fake `pipeline run SESSION --out OUT --only STAGE`: record the stage, write its stamp
+# fake `pipeline run SESSION --out OUT --only STAGE --brief` (record the stage, write its
+# stamp) and `pipeline run-summary --out OUT` (record that the summary was asked for)
+if [ "$1" = run-summary ]; then
+  mkdir -p "$3"; echo "summary" >> "$3/summary.log"; echo "SUMMARY TABLE"; exit 0
+fi
 out="$4"; stage="$6"
+[ "$7" = --brief ] || { echo "no --brief" >&2; exit 3; }
 mkdir -p "$out/.stamps"
 echo "$stage" >> "$out/calls.log"
 echo '{"status": "ran"}' > "$out/.stamps/$stage"
@@ -84,6 +89,12 @@ def calls(proj: Path, out: str = "out") -> list[str]:
     return log.read_text().split() if log.exists() else []
 
 
+def summaries(proj: Path, out: str = "out") -> int:
+    """How many times make asked for the summary table."""
+    log = proj / out / "summary.log"
+    return len(log.read_text().split()) if log.exists() else 0
+
+
 def touch(path: Path) -> None:
     """Make ``path`` newer than every stamp and older than any stamp written from now on.
 
@@ -105,17 +116,22 @@ def test_first_run_runs_every_stage_in_dependency_order(proj):
     assert sorted(done) == sorted(ALL)
     for a, b in [("ingest", "screen"), ("screen", "peaks"), ("peaks", "represent"),
                  ("represent", "identify"), ("identify", "validate"), ("validate", "diagnose"),
-                 ("diagnose", "export"), ("floors", "report"), ("diagnose", "report")]:
+                 ("diagnose", "tables"), ("validate", "tables"), ("tables", "export"),
+                 ("tables", "report"), ("diagnose", "export"), ("floors", "report"),
+                 ("diagnose", "report")]:
         assert done.index(a) < done.index(b), (a, b)
+    # and make run ends with the one summary table, printed last
+    assert summaries(proj) == 1 and r.stdout.rstrip().endswith("SUMMARY TABLE")
 
 
-def test_nothing_changed_means_make_does_nothing(proj):
+def test_nothing_changed_means_make_runs_no_stage_and_still_ends_with_the_table(proj):
     assert make(proj, "run").returncode == 0
     n = len(calls(proj))
     assert planned(proj) == []
     r = make(proj, "run")
-    assert r.returncode == 0 and "Nothing to be done" in r.stdout + r.stderr
-    assert len(calls(proj)) == n
+    assert r.returncode == 0 and r.stdout.strip().endswith("SUMMARY TABLE")
+    assert "--only" not in r.stdout
+    assert len(calls(proj)) == n and summaries(proj) == 2
     assert make(proj, "-q", str(Path("out/.stamps/report"))).returncode == 0
 
 
@@ -123,17 +139,20 @@ def test_nothing_changed_means_make_does_nothing(proj):
     ("session/trials/a.c3d", SESSION_STAGES + ["export", "report"]),
     ("session/manifest.csv", SESSION_STAGES + ["export", "report"]),
     ("pipeline/stages/peaks.py", ["peaks", "represent", "identify", "validate", "diagnose",
-                                  "export", "report"]),
-    ("pipeline/stages/identify.py", ["identify", "validate", "diagnose", "export", "report"]),
-    ("pipeline/stages/validate.py", ["validate", "export", "report"]),
+                                  "tables", "export", "report"]),
+    ("pipeline/stages/identify.py", ["identify", "validate", "diagnose", "tables", "export",
+                                     "report"]),
+    ("pipeline/stages/validate.py", ["validate", "tables", "export", "report"]),
+    ("pipeline/stages/tables.py", ["tables", "report"]),
+    ("schemas/tables.schema.json", ["tables", "report"]),
     ("pipeline/stages/floors.py", ["floors", "report"]),
-    ("pipeline/model/kernel_placeholder.py", ["identify", "validate", "diagnose", "floors",
-                                              "export", "report"]),
+    ("pipeline/model/kernel_placeholder.py", ["identify", "validate", "diagnose", "tables",
+                                              "floors", "export", "report"]),
     ("pipeline/io/mcaplog.py", ["export"]),
     ("pipeline/reporting/html.py", ["report"]),
     ("pipeline/reporting/floors.py", ["floors", "report"]),
     ("pipeline/dsp/noise.py", ["screen", "peaks", "represent", "identify", "validate",
-                               "diagnose", "export", "report"]),
+                               "diagnose", "tables", "export", "report"]),
     ("pipeline/workflows/run.py", ALL),
     ("pipeline/config.py", ALL),
 ])
@@ -178,6 +197,8 @@ def test_a_failing_stage_stops_make_and_is_retried(proj):
     r = make(proj, "run")
     assert r.returncode != 0
     assert calls(proj)[-1] == "peaks" and "represent" not in calls(proj)
+    # the failure still ends with the summary table (which names the failed stage)
+    assert summaries(proj) == 1 and "SUMMARY TABLE" in r.stdout
     assert not (proj / "out" / ".stamps" / "peaks").exists()
     bad.write_text(FAKE)
     assert planned(proj)[:1] == ["peaks"]  # ingest and screen stay done

@@ -120,7 +120,8 @@ def test_rerun_and_trials_leaving_the_accepted_set(fresh):
 def test_errors(tmp_path):
     tr, _ = make_trial("T02_01", seed=1)
     write_archive(tmp_path / "a.h5", [tr])
-    with pytest.raises(ArchiveError, match="screen has not run"):
+    with pytest.raises(ArchiveError, match=r"needs ingest, screen \(run `pipeline ingest`, "
+                                           r"then `pipeline screen`\)"):
         peaks.run(tmp_path / "a.h5", config=FAST)
     with pytest.raises(ConfigError, match="poly_samples must be 'all' or 'upper'"):
         peaks.run(tmp_path / "a.h5", config=PeaksConfig(poly_samples="max"))

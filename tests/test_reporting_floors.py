@@ -24,11 +24,56 @@ def study(tmp_path_factory):
 
 
 def test_write_figures_writes_every_named_png(study, tmp_path):
+    import xml.etree.ElementTree as ET
+    from pathlib import Path
+
+    from PIL import Image
+
     paths = reporting.write_figures(floors.read_results(study), tmp_path / "figs")
     assert [p.rsplit("/", 1)[-1] for p in paths] == reporting.figure_names()
     for p in paths:
         with open(p, "rb") as fh:
             assert fh.read(8) == PNG
+        with Image.open(p) as im:  # issue 13: 150 dpi or more, an SVG beside each PNG
+            assert min(im.info["dpi"]) >= 149.5
+        assert ET.parse(Path(p).with_suffix(".svg")).getroot().tag.endswith("svg")
+
+
+def test_fig9_labels_every_panel_with_units_and_nothing_is_cut(study, tmp_path, monkeypatch):
+    from PIL import Image
+
+    from pipeline.reporting import plotting
+
+    seen = []
+    real = plotting.save
+
+    def save(fig, path, /, **kw):
+        fig.set_dpi(plotting.resolution(kw.get("dpi")))  # text extents depend on the dpi
+        fig.canvas.draw()  # a constrained layout is laid out when drawn
+        seen.append((fig, path, fig.get_tightbbox(fig.canvas.get_renderer())))
+        return real(fig, path, **kw)
+
+    monkeypatch.setattr(plotting, "save", save)
+    reporting.write_figures(floors.read_results(study), tmp_path / "figs")
+    fig9 = seen[0][0]
+    panels = [ax for ax in fig9.axes if ax.get_visible()]
+    assert len(panels) == 6
+    for ax, name in zip(panels, model.SWEEP_NAMES):
+        assert ax.get_xlabel() == "human natural frequency f_h (Hz)"
+        assert ax.get_ylabel() == "impact peak error, IPE (%)"
+        assert ax.get_title().startswith(f"({model.PANELS[name]}) ")
+        assert any(t.get_text().endswith((" %", " kg", " Hz")) for t in
+                   ax.get_legend().get_texts())  # the swept values carry their units
+    for fig, path, bbox in seen[1:]:  # the maps: human mass x frequency, IPE colour bar
+        axes = [ax for ax in fig.axes if ax.get_visible()]
+        assert "human mass m_h (kg)" in [ax.get_ylabel() for ax in axes]
+        assert "human natural frequency f_h (Hz)" in [ax.get_xlabel() for ax in axes]
+        assert "impact peak error, IPE (%)" in [ax.get_ylabel() for ax in axes]
+    for fig, path, bbox in seen:  # the saved image is the whole tight box: nothing cut
+        with Image.open(path) as im:
+            w, h = im.size
+            dpi = im.info["dpi"][0]
+        assert abs(w - (bbox.width + 0.2) * dpi) <= 3 and abs(h - (bbox.height + 0.2) * dpi) <= 3
 
 
 def test_figures_default_folder_and_reuse(study):

@@ -152,7 +152,8 @@ def test_bad_config_and_missing_archive(tmp_path, fresh):
         screen.run(fresh[0], config=ScreenConfig(limb_plate_rule="any"))
     with pytest.raises(ArchiveError, match="archive not found"):
         screen.run(tmp_path / "nope.h5", config=ScreenConfig())
-    with pytest.raises(ArchiveError, match="screen has not run"):
+    with pytest.raises(ArchiveError, match=r"needs ingest, screen \(run `pipeline ingest`, "
+                                           r"then `pipeline screen`\)"):
         screen.summary(fresh[0])
 
 

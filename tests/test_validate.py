@@ -106,6 +106,12 @@ def test_figures_are_png(validated, tmp_path):
                                        "fig7_interaction.png", "fig8_displacements.png"]
     for p in files:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 10_000
+        from PIL import Image
+        import xml.etree.ElementTree as ET
+
+        with Image.open(p) as im:  # issue 13: 150 dpi or more, an SVG beside each PNG
+            assert min(im.info["dpi"]) >= 149.5
+        assert ET.parse(p.with_suffix(".svg")).getroot().tag.endswith("svg")
 
 
 def test_reproduction_report_is_generated_from_the_archive(validated):

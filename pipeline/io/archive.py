@@ -11,7 +11,12 @@ Layout (documented in ``schemas/archive.schema.json``)::
     /trials/<id>/<stage>    per-trial stage results (screen, peaks)
     /tests/<T>/<stage>      per-height results (represent)
     /<stage>                session-level results (identify, validate, diagnose, floors)
+    /tables/<name>          tidy tables: one 1-D dataset per column (attrs unit,
+                            description); attrs columns (order), n_rows, description
     /stages/<stage>         attrs: config (JSON), input_hash, completed_utc, version
+
+Every dataset carries its unit: the raw series at ingest, derived datasets through
+:data:`DERIVED_UNITS` when their stage records its completion (:func:`write_stage_record`).
 
 Every write goes to a temporary file in the same folder, which is flushed, fsynced and
 then renamed over the target (``os.replace``), so a crash at any moment leaves either the
@@ -23,13 +28,14 @@ from __future__ import annotations
 import contextlib
 import functools
 import datetime as _dt
+import fnmatch
 import hashlib
 import json
 import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any, Iterator, Mapping, Sequence
 
 import h5py
 import numpy as np
@@ -300,9 +306,14 @@ def content_hash(*parts: Any) -> str:
 # --------------------------------------------------------------------------- stage records
 def write_stage_record(f: h5py.File, stage: str, *, config: Mapping[str, Any],
                        input_hash: str, extra: Mapping[str, Any] | None = None) -> None:
-    """Record that ``stage`` completed with ``config`` on inputs hashing to ``input_hash``."""
+    """Record that ``stage`` completed with ``config`` on inputs hashing to ``input_hash``.
+
+    The datasets the stage wrote get their units (and rates) first (:func:`label_units`):
+    every stage ends here, so no writer can forget them.
+    """
     from .. import __version__
 
+    label_units(f)
     stages = f.require_group("stages")
     g = replace_group(stages, stage)
     g.attrs["config"] = dumps(config)
@@ -376,6 +387,270 @@ def group_hash(g: h5py.Group) -> str:
 
     visit(g, g.name)
     return h.hexdigest()
+
+
+# --------------------------------------------------------------------------- units of derived data
+#: The unit of a dataset is resolved from its parent's attributes (see :data:`DERIVED_UNITS`):
+#: one unit per search coordinate, from the model group's ``names`` (``*_hz``: Hz, the
+#: others dimensionless) ...
+PER_COORDINATE = "@names"
+#: ... or the floors sweep's ``varied_unit`` attribute.
+VARIED_UNIT = "@varied_unit"
+
+#: Units of the derived datasets the stages write: ``(pattern, unit, time axis)``, first match
+#: wins. ``pattern`` is matched (:func:`fnmatch.fnmatchcase`, ``*`` also crosses ``/``)
+#: against the dataset's path from the file's root; ``time axis`` names the sibling
+#: dataset holding the sample instants (s), or None. A dataset sampled on a regular time
+#: axis also gets ``rate`` (Hz), ``starting_time`` (s) and, when time is not its axis 0,
+#: ``time_axis``. Units follow :data:`pipeline.trial.PLATE_UNITS` ("N", "s", "m"; "" is
+#: dimensionless, "N^2" a residual energy, "%" a percentage).
+DERIVED_UNITS: tuple[tuple[str, str, str | None], ...] = (
+    # represent (Fig. 2): the grid relative to impact, mean, envelope, aligned traces
+    ("tests/*/represent/t", "s", "t"),
+    ("tests/*/represent/*", "N", "t"),
+    # peaks: polynomial coefficients (N per power of the scaled time u) and the pulse fit
+    ("trials/*/peaks/poly_coef_scaled", "N", None),
+    ("trials/*/peaks/pulse_curve_t", "s", "pulse_curve_t"),
+    ("trials/*/peaks/pulse_curve_F", "N", "pulse_curve_t"),
+    # identify: the fitted curve, the cost samples, the grid, uncertainty, repetitions
+    ("identify/*/fit/curve_t", "s", "curve_t"),
+    ("identify/*/fit/curve_*", "N", "curve_t"),
+    ("identify/*/fit/sample_times", "s", "sample_times"),
+    ("identify/*/fit/*", "N", "sample_times"),
+    ("identify/*/grid/axis_freq_hz", "Hz", None),
+    ("identify/*/grid/axis_*", "", None),
+    ("identify/*/grid/profile_*", "N^2", None),
+    ("identify/*/grid/shape", "", None),
+    ("identify/*/repetitions/cost", "N^2", None),
+    ("identify/*/grid/best_x", PER_COORDINATE, None),
+    ("identify/*/grid/steps", PER_COORDINATE, None),
+    ("identify/*/local/std", PER_COORDINATE, None),
+    ("identify/*/repetitions/x", PER_COORDINATE, None),  # (repetition, coordinate)
+    # validate: the measured window, the cost samples, model histories, result ranges
+    ("validate/per_test/*/measured_t", "s", "measured_t"),
+    ("validate/per_test/*/measured_f", "N", "measured_t"),
+    ("validate/per_test/*/samples_t", "s", "samples_t"),
+    ("validate/per_test/*/samples_f", "N", "samples_t"),
+    ("validate/per_test/*/history/t", "s", "t"),
+    ("validate/per_test/*/history/x_*", "m", "t"),
+    ("validate/per_test/*/history/*", "N", "t"),
+    ("validate/ranges/*/nrmse", "", None),
+    ("validate/ranges/*_pct*", "%", None),
+    # diagnose: one trial per height, measured vs baseline vs augmented model
+    ("diagnose/*/curves/*/t", "s", "t"),
+    ("diagnose/*/curves/*", "N", "t"),
+    # floors (its own archive): sweep values and results over (value, mass, frequency)
+    ("floors/*/values", VARIED_UNIT, None),
+    ("floors/*/human_mass_kg", "kg", None),
+    ("floors/*/human_freq_hz", "Hz", None),
+    ("floors/*_pct", "%", None),
+    ("floors/*_N", "N", None),
+    ("floors/*_s", "s", None),
+    ("floors/*/peak_reached*", "", None),
+)
+
+
+def coordinate_unit(name: str, /) -> str:
+    """Unit of a search coordinate from its name: ``freq_hz`` -> "Hz", others ""."""
+    return "Hz" if name.endswith("_hz") else ""
+
+
+def _resolve_unit(d: h5py.Dataset, unit: str) -> str | np.ndarray | None:
+    if unit not in (PER_COORDINATE, VARIED_UNIT):
+        return unit
+    g = d.parent
+    while True:
+        if unit == VARIED_UNIT and "varied_unit" in g.attrs:
+            return str(g.attrs["varied_unit"])
+        if unit == PER_COORDINATE and "names__json" in g.attrs:
+            names = json.loads(g.attrs["names__json"])
+            if d.ndim == 0 or d.shape[-1] != len(names):
+                return None
+            return np.array([coordinate_unit(n) for n in names], dtype=h5py.string_dtype())
+        if g.name == "/":
+            return None
+        g = g.parent
+
+
+def _regular(t: np.ndarray) -> bool:
+    if t.ndim != 1 or t.size < 2 or not np.all(np.isfinite(t)):
+        return False
+    dt = np.diff(t)
+    step = float(np.median(dt))
+    # float rounding of start + k/rate; decimated or irregular instants fail
+    return step > 0 and float(np.max(np.abs(dt - step))) <= 1e-6 * step
+
+
+def label_units(f: h5py.File | h5py.Group, /) -> list[str]:
+    """Give every dataset without a ``unit`` attribute its unit from :data:`DERIVED_UNITS`.
+
+    Datasets sampled on a regular time axis (their pattern names one and its instants are
+    evenly spaced) also get ``rate`` (Hz) and ``starting_time`` (s), and ``time_axis``
+    when time is not their axis 0. Datasets that already have a unit are left alone.
+
+    Returns
+    -------
+    list of str
+        Paths of the datasets still without a unit (no pattern matched).
+    """
+    todo: list[h5py.Dataset] = []
+
+    def walk(g: h5py.Group) -> None:
+        for obj in g.values():
+            if isinstance(obj, h5py.Dataset):
+                if "unit" not in obj.attrs:
+                    todo.append(obj)
+            elif not fnmatch.fnmatchcase(obj.name, "/trials/*/raw"):  # ingest's, labelled
+                walk(obj)
+
+    walk(f)
+    missing = []
+    for d in todo:
+        path = d.name.lstrip("/")
+        rule = next((r for r in DERIVED_UNITS if fnmatch.fnmatchcase(path, r[0])), None)
+        unit = _resolve_unit(d, rule[1]) if rule else None
+        if unit is None:
+            missing.append(d.name)
+            continue
+        d.attrs["unit"] = unit
+        axis = d.parent.get(rule[2]) if rule[2] else None
+        if not isinstance(axis, h5py.Dataset) or axis.ndim != 1 or axis.size not in d.shape:
+            continue
+        t = np.asarray(axis[()], dtype=float)
+        if _regular(t):
+            # 12 digits: 1 / (0.001 + rounding) is 1000 Hz, not 999.9999999999991
+            d.attrs["rate"] = float(f"{1.0 / np.median(np.diff(t)):.12g}")
+            d.attrs["starting_time"] = float(t[0])
+            if d.shape[0] != t.size:
+                d.attrs["time_axis"] = int(d.shape.index(t.size))
+    return missing
+
+
+# --------------------------------------------------------------------------- tables
+#: The unit of a text column.
+TEXT = "text"
+
+
+def write_table(parent: h5py.Group, name: str, /, columns: Sequence[tuple[str, str, str,
+                Sequence[Any]]], *, description: str) -> h5py.Group:
+    """Store a table as ``parent/name``: one 1-D dataset per column (replacing the old one).
+
+    Parameters
+    ----------
+    parent : h5py.Group
+    name : str
+    columns : sequence of (name, unit, description, values)
+        In column order; every ``values`` has the same length. Unit :data:`TEXT` makes a
+        variable-length UTF-8 string column; otherwise all-bool values make a bool column,
+        all-int ones an int64 column and the rest float64 (None becomes NaN).
+    description : str, keyword-only
+
+    Returns
+    -------
+    h5py.Group
+        With attrs ``columns`` (the column order, an array of strings, not JSON),
+        ``n_rows`` and ``description``; each column dataset has ``unit`` and
+        ``description``.
+
+    Raises
+    ------
+    ArchiveError
+        If the columns differ in length or a name repeats.
+    """
+    names = [c[0] for c in columns]
+    lengths = {len(c[3]) for c in columns}
+    if len(lengths) > 1 or len(set(names)) != len(names):
+        raise ArchiveError(f"table {name}: columns must be unique and of equal length "
+                           f"(lengths {sorted(lengths)})", field=f"{parent.name}/{name}")
+    g = replace_group(parent, name)
+    for col, unit, desc, values in columns:
+        vals = list(values)
+        if unit == TEXT:
+            data = np.array(["" if v is None else str(v) for v in vals],
+                            dtype=h5py.string_dtype("utf-8"))
+        elif vals and all(isinstance(v, (bool, np.bool_)) for v in vals):
+            data = np.array(vals, dtype=bool)
+        elif vals and all(isinstance(v, (int, np.integer)) and not isinstance(
+                v, (bool, np.bool_)) for v in vals):
+            data = np.array(vals, dtype=np.int64)
+        else:
+            data = np.array([np.nan if v is None else float(v) for v in vals], dtype=float)
+        d = g.create_dataset(col, data=data)
+        d.attrs["unit"] = unit
+        d.attrs["description"] = desc
+    g.attrs["columns"] = np.array(names, dtype=h5py.string_dtype("utf-8"))
+    g.attrs["n_rows"] = int(lengths.pop()) if lengths else 0
+    g.attrs["description"] = description
+    return g
+
+
+def read_table(g: h5py.Group, /) -> dict[str, np.ndarray]:
+    """The columns of a :func:`write_table` group in column order (text as ``str``).
+
+    Raises
+    ------
+    ArchiveError
+        If the group has no ``columns`` attribute or lacks a listed column.
+    """
+    if "columns" not in g.attrs:
+        raise ArchiveError("not a table: no 'columns' attribute", file=g.file.filename,
+                           field=g.name)
+    out = {}
+    for col in (str(c) for c in g.attrs["columns"]):
+        if col not in g:
+            raise ArchiveError(f"table lacks its column {col!r}", file=g.file.filename,
+                               field=f"{g.name}/{col}")
+        d = g[col]
+        out[col] = d.asstr()[()] if h5py.check_string_dtype(d.dtype) else d[()]
+    return out
+
+
+def tables_to_csv(g: h5py.Group, out: str | os.PathLike, /, *, missing_only: bool = False,
+                  remove: Sequence[str] = ()) -> list[str]:
+    """Write every table under ``g`` as ``out/<name>.csv`` with pandas, atomically.
+
+    Also ``out/columns.csv``: table, column, unit, description of every column. Values
+    are written as stored (floats round-trip; NaN and empty text become empty fields).
+
+    Parameters
+    ----------
+    g : h5py.Group
+        Its sub-groups written by :func:`write_table` are the tables.
+    out : path
+        Folder, created if needed.
+    missing_only : bool, keyword-only
+        Write only the CSVs that do not exist yet.
+    remove : sequence of str, keyword-only
+        Names whose ``out/<name>.csv`` is deleted (tables no longer stored).
+
+    Returns
+    -------
+    list of str
+        The files written.
+
+    Raises
+    ------
+    ArchiveError
+        If a table lacks one of its listed columns.
+    """
+    import pandas as pd  # here: most users of the archive never need it
+
+    out = Path(out)
+    frames = {n: pd.DataFrame(read_table(t)) for n, t in g.items() if "columns" in t.attrs}
+    frames["columns"] = pd.DataFrame(
+        [(n, c, str(g[n][c].attrs["unit"]), str(g[n][c].attrs["description"]))
+         for n in list(frames) for c in frames[n].columns],
+        columns=["table", "column", "unit", "description"])
+    written = []
+    for name, df in frames.items():
+        target = out / f"{name}.csv"
+        if not (missing_only and target.exists()):
+            with atomic_path(target) as tmp:
+                df.to_csv(tmp, index=False)
+            written.append(str(target))
+    for name in remove:
+        (out / f"{name}.csv").unlink(missing_ok=True)
+    return written
 
 
 # --------------------------------------------------------------------------- trials
@@ -475,4 +750,6 @@ __all__ = [
     "read_dict", "replace_group", "provenance", "sha256_file", "content_hash", "dumps",
     "write_stage_record", "stage_record", "stage_is_current", "group_hash", "write_trial",
     "write_failed_trial", "trial_ids", "read_trial", "session_meta", "PLATE_UNITS",
+    "DERIVED_UNITS", "PER_COORDINATE", "VARIED_UNIT", "coordinate_unit", "label_units",
+    "TEXT", "write_table", "read_table", "tables_to_csv",
 ]

@@ -482,7 +482,8 @@ def _plate(i: int, p: dict, analogs: np.ndarray, rate: float, lf: float, length_
     applied += notes
     if notes:
         warnings.append(notes[0])
-    return ts, {"type": ptype, "channels": [int(k) for k in idx], "labels": ch_labels,
+    pinfo: dict[str, Any] = {} if cm is None else {"corners_m": (cm @ lab.rotation.T).tolist()}
+    return ts, {**pinfo, "type": ptype, "channels": [int(k) for k in idx], "labels": ch_labels,
                 "units": ch_units, **ctx.used, "axes_from": axes_from,
                 "rotation": rot.tolist(), "centre_m": centre.tolist(),
                 "origin_m": np.asarray(origin_to_surface).tolist(), "applied": applied,

@@ -1,12 +1,22 @@
-"""MCAP logs through the ``mcap`` library: JSON messages on JSON-schema channels.
+"""MCAP logs through the ``mcap`` library: Foxglove's official schemas and JSON channels.
 
-Named ``mcaplog`` so that it never shadows the ``mcap`` package. The schemas live in
-``schemas/mcap/<name>.json`` (one file per schema, ``"type": "object"``); every message of
-the package's own schemas (``pipeline.*``) carries a Foxglove-style ``timestamp: {sec,
-nsec}`` equal to its log time (Foxglove's well-known ``foxglove.*`` schemas are written as
-given; their entities carry their own timestamps). Log and
-publish times are integers in ns. Floats that are NaN/inf are written as ``null`` (JSON
-has no NaN).
+Named ``mcaplog`` so that it never shadows the ``mcap`` package. Two kinds of channel:
+
+* **Foxglove's well-known schemas** (``foxglove.SceneUpdate``, ``foxglove.FrameTransform``,
+  ``foxglove.Log``, ...) are the official definitions of the ``foxglove-schemas-protobuf``
+  package: schema encoding ``protobuf`` with the message's ``FileDescriptorSet`` (the
+  message's file and every file it imports, dependencies first, as Foxglove and
+  ``mcap-protobuf-support`` register them), message encoding ``protobuf``. Messages are
+  the package's protobuf objects, written as given (they carry their own timestamps).
+* **The package's own schemas** (``pipeline.*``) live in ``schemas/mcap/<name>.json`` (one
+  file per schema, ``"type": "object"``): schema encoding ``jsonschema``, message encoding
+  ``json``; every message carries a Foxglove-style ``timestamp: {sec, nsec}`` equal to its
+  log time. Floats that are NaN/inf are written as ``null`` (JSON has no NaN).
+
+Log and publish times are integers in ns. The header's profile is :data:`PROFILE`
+(``"foxglove"``: not one of MCAP's well-known ``ros1``/``ros2`` profiles, which the
+specification allows; it states that the visual channels use Foxglove's schemas and the
+rest JSON Schema, so no ROS tooling is needed to read the file).
 
 The file is written atomically: to a temporary file beside the target, renamed over it
 only when the writer has finished (so a killed export leaves the previous file or none).
@@ -24,6 +34,13 @@ from pathlib import Path
 from typing import Any, Iterator, Mapping
 
 import zstandard
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from google.protobuf import descriptor_pool, message_factory
+from google.protobuf.descriptor import FileDescriptor
+from google.protobuf.descriptor_pb2 import FileDescriptorSet
+from google.protobuf.message import DecodeError, Message
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
@@ -32,6 +49,10 @@ from ..errors import ConfigError, InputError
 from .archive import atomic_path
 
 SCHEMA_DIR = Path(__file__).resolve().parents[2] / "schemas" / "mcap"
+#: The MCAP header's profile (see the module docstring).
+PROFILE = "foxglove"
+#: Prefix of Foxglove's well-known schemas (written as protobuf).
+FOXGLOVE = "foxglove."
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}
@@ -61,6 +82,61 @@ def load_schema(name: str, /) -> dict[str, Any]:
     return schema
 
 
+#: The Foxglove schemas a channel can have (official classes of foxglove-schemas-protobuf).
+FOXGLOVE_CLASSES: dict[str, type[Message]] = {
+    c.DESCRIPTOR.full_name: c for c in (FrameTransform, Log, SceneUpdate)}
+
+
+def foxglove_class(name: str, /) -> type[Message]:
+    """The official protobuf class of the Foxglove schema ``name`` (``foxglove.Log``, ...).
+
+    Raises
+    ------
+    ConfigError
+        If ``name`` is not one of :data:`FOXGLOVE_CLASSES`.
+    """
+    if name not in FOXGLOVE_CLASSES:
+        raise ConfigError(f"{name!r} is not a Foxglove schema of this package (known: "
+                          f"{', '.join(sorted(FOXGLOVE_CLASSES))})", field="schema")
+    return FOXGLOVE_CLASSES[name]
+
+
+def descriptor_set(message_class: type[Message], /) -> bytes:
+    """Serialized ``FileDescriptorSet`` of a protobuf message: its file and every file it
+    imports (transitively), each once, dependencies before the files that import them."""
+    fds = FileDescriptorSet()
+    seen: set[str] = set()
+
+    def add(fd: FileDescriptor) -> None:
+        for dep in fd.dependencies:
+            if dep.name not in seen:
+                seen.add(dep.name)
+                add(dep)
+        fd.CopyToProto(fds.file.add())
+
+    add(message_class.DESCRIPTOR.file)
+    return fds.SerializeToString()
+
+
+def schema_class(name: str, data: bytes, /) -> type[Message]:
+    """A protobuf class built from a registered schema record only (its ``name`` and
+    ``FileDescriptorSet`` bytes), independent of the installed Foxglove classes.
+
+    Raises
+    ------
+    InputError
+        If the descriptor set is malformed or does not define ``name``.
+    """
+    pool = descriptor_pool.DescriptorPool()
+    try:
+        for fd in FileDescriptorSet.FromString(data).file:
+            pool.Add(fd)
+        return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
+    except (DecodeError, KeyError, TypeError) as exc:
+        raise InputError(f"protobuf schema {name}: not a FileDescriptorSet defining it: "
+                         f"{exc}", field=name) from None
+
+
 def stamp(t_ns: int, /) -> dict[str, int]:
     """Foxglove ``timestamp`` of an integer time in ns."""
     sec, nsec = divmod(int(t_ns), 1_000_000_000)
@@ -74,6 +150,15 @@ def seconds_to_ns(t_s: float, /) -> int:
 
 def clean(value: Any) -> Any:
     """A JSON-ready copy: numpy scalars to Python, NaN/inf to None, tuples to lists."""
+    kind = type(value)  # exact built-in types first: this runs for every field written
+    if kind is float:
+        return value if math.isfinite(value) else None
+    if kind is str or kind is int or kind is bool or value is None:
+        return value
+    if kind is dict:
+        return {str(k): clean(v) for k, v in value.items()}
+    if kind is list:
+        return [clean(v) for v in value]
     if isinstance(value, Mapping):
         return {str(k): clean(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -86,9 +171,12 @@ def clean(value: Any) -> Any:
 
 
 class McapLog:
-    """Writes JSON messages to channels registered by topic and schema name.
+    """Writes messages to channels registered by topic and schema name.
 
-    Use :func:`open_log` (a context manager) rather than this class directly.
+    A ``foxglove.*`` schema is registered as protobuf (the official descriptor set) and
+    takes protobuf messages of that type; any other schema is a JSON schema of
+    ``schemas/mcap/`` and takes mappings. Use :func:`open_log` (a context manager) rather
+    than this class directly.
     """
 
     def __init__(self, writer: Writer) -> None:
@@ -97,6 +185,19 @@ class McapLog:
         self._channels: dict[str, tuple[int, str]] = {}
         self.counts: dict[str, int] = {}
 
+    def _register_schema(self, schema: str) -> int:
+        if schema not in self._schemas:
+            if schema.startswith(FOXGLOVE):
+                cls = foxglove_class(schema)
+                self._schemas[schema] = self._writer.register_schema(
+                    name=cls.DESCRIPTOR.full_name, encoding="protobuf",
+                    data=descriptor_set(cls))
+            else:
+                self._schemas[schema] = self._writer.register_schema(
+                    name=schema, encoding="jsonschema",
+                    data=json.dumps(load_schema(schema)).encode())
+        return self._schemas[schema]
+
     def channel(self, topic: str, /, *, schema: str, metadata: Mapping[str, str] | None = None
                 ) -> int:
         """Register ``topic`` with the schema ``schema`` (once); return its channel id.
@@ -104,7 +205,10 @@ class McapLog:
         Raises
         ------
         ConfigError
-            If ``topic`` was registered before with another schema.
+            If ``topic`` was registered before with another schema, or ``schema`` is an
+            unknown ``foxglove.*`` schema.
+        InputError
+            If a ``pipeline.*`` schema file is missing or not an object schema.
         """
         if topic in self._channels:
             cid, sname = self._channels[topic]
@@ -112,31 +216,47 @@ class McapLog:
                 raise ConfigError(f"topic {topic} already has schema {sname}, not {schema}",
                                   field=topic)
             return cid
-        if schema not in self._schemas:
-            data = json.dumps(load_schema(schema)).encode()
-            self._schemas[schema] = self._writer.register_schema(
-                name=schema, encoding="jsonschema", data=data)
-        cid = self._writer.register_channel(topic=topic, message_encoding="json",
-                                            schema_id=self._schemas[schema],
-                                            metadata=dict(metadata or {}))
+        sid = self._register_schema(schema)
+        cid = self._writer.register_channel(
+            topic=topic, message_encoding="protobuf" if schema.startswith(FOXGLOVE) else "json",
+            schema_id=sid, metadata=dict(metadata or {}))
         self._channels[topic] = (cid, schema)
         self.counts[topic] = 0
         return cid
 
-    def write(self, topic: str, /, *, log_time_ns: int, message: Mapping[str, Any]) -> None:
-        """Write ``message`` (its ``timestamp`` set to the log time) on ``topic``.
+    def write(self, topic: str, /, *, log_time_ns: int, message: Mapping[str, Any] | Message,
+              ready: bool = False) -> None:
+        """Write ``message`` on ``topic`` at ``log_time_ns``.
+
+        A protobuf message (``foxglove.*`` channel) is written as given; a mapping (JSON
+        channel) gets its ``timestamp`` set to the log time. ``ready=True`` says a mapping
+        is already JSON-ready (built-in types only, None for NaN) and skips
+        :func:`clean` (a NaN left in it is still refused).
 
         Raises
         ------
         ConfigError
-            If ``topic`` has not been registered with :meth:`channel`.
+            If ``topic`` has not been registered with :meth:`channel`, or the message is
+            not of the channel's schema.
+        ValueError
+            If a ``ready`` message holds NaN or inf.
         """
         if topic not in self._channels:
             raise ConfigError("topic not registered (call channel() first)", field=topic)
-        msg = clean(message) if self._channels[topic][1].startswith("foxglove.") else \
-            {"timestamp": stamp(log_time_ns), **clean(message)}  # well-known: as given
-        data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
-        self._writer.add_message(channel_id=self._channels[topic][0], log_time=int(log_time_ns),
+        cid, schema = self._channels[topic]
+        if schema.startswith(FOXGLOVE):
+            if not isinstance(message, Message) or message.DESCRIPTOR.full_name != schema:
+                raise ConfigError(f"topic {topic} takes {schema} protobuf messages, not "
+                                  f"{type(message).__name__}", field=topic)
+            data = message.SerializeToString()
+        else:
+            if isinstance(message, Message):
+                raise ConfigError(f"topic {topic} takes JSON ({schema}), not protobuf",
+                                  field=topic)
+            data = json.dumps({"timestamp": stamp(log_time_ns),
+                               **(message if ready else clean(message))},
+                              separators=(",", ":"), allow_nan=False).encode()
+        self._writer.add_message(channel_id=cid, log_time=int(log_time_ns),
                                  publish_time=int(log_time_ns), data=data,
                                  sequence=self.counts[topic])
         self.counts[topic] += 1
@@ -149,7 +269,7 @@ class McapLog:
 
 @contextlib.contextmanager
 def open_log(path: str | os.PathLike, /, *, compression: str = "zstd",
-             profile: str = "") -> Iterator[McapLog]:
+             profile: str = PROFILE) -> Iterator[McapLog]:
     """Write an MCAP file atomically; yields a :class:`McapLog`.
 
     Raises
@@ -170,29 +290,54 @@ def open_log(path: str | os.PathLike, /, *, compression: str = "zstd",
 
 
 def read(path: str | os.PathLike, /, *, topics: list[str] | None = None
-         ) -> dict[str, list[tuple[int, dict[str, Any]]]]:
+         ) -> dict[str, list[tuple[int, Any]]]:
     """Read an MCAP file written by :func:`open_log`: ``{topic: [(log_time_ns, message)]}``.
 
-    Messages are decoded from JSON, in log-time order.
+    In log-time order. JSON messages are decoded to dicts; protobuf messages to protobuf
+    objects of a class built from the file's own schema record (:func:`schema_class`), so
+    a message that does not parse with the schema it was registered with is an error.
 
     Raises
     ------
     InputError
-        If the file is not a readable MCAP file.
+        If the file is not a readable MCAP file, or a message does not decode.
     """
-    out: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+    out: dict[str, list[tuple[int, Any]]] = {}
+    classes: dict[int, type[Message]] = {}
     try:
         with open(path, "rb") as fh:
             reader = make_reader(fh)
-            for _schema, channel, message in reader.iter_messages(topics=topics):
-                out.setdefault(channel.topic, []).append(
-                    (message.log_time, json.loads(message.data)))
+            for schema, channel, message in reader.iter_messages(topics=topics):
+                if channel.message_encoding == "protobuf":
+                    if schema.id not in classes:
+                        classes[schema.id] = schema_class(schema.name, schema.data)
+                    msg: Any = classes[schema.id].FromString(message.data)
+                else:
+                    msg = json.loads(message.data)
+                out.setdefault(channel.topic, []).append((message.log_time, msg))
     except FileNotFoundError:
         raise InputError("MCAP file not found", file=str(path)) from None
-    except _BROKEN as exc:
+    except (*_BROKEN, DecodeError) as exc:
         raise InputError(f"not a readable MCAP file: {type(exc).__name__}: {exc}",
                          file=str(path)) from None
     return out
+
+
+def header(path: str | os.PathLike, /) -> dict[str, str]:
+    """The MCAP header: ``{"profile": ..., "library": ...}``.
+
+    Raises
+    ------
+    InputError
+        If the file is missing or not a readable MCAP file.
+    """
+    try:
+        with open(path, "rb") as fh:
+            h = make_reader(fh).get_header()
+    except (OSError, *_BROKEN) as exc:
+        raise InputError(f"not a readable MCAP file: {type(exc).__name__}: {exc}",
+                         file=str(path)) from None
+    return {"profile": h.profile, "library": h.library}
 
 
 #: What the mcap reader raises on a damaged or foreign file (besides OSError).
@@ -229,5 +374,6 @@ def message_counts(path: str | os.PathLike, /) -> dict[str, int]:
     return {s.channels[cid].topic: n for cid, n in s.statistics.channel_message_counts.items()}
 
 
-__all__ = ["SCHEMA_DIR", "schema_path", "load_schema", "stamp", "seconds_to_ns", "clean",
-           "McapLog", "open_log", "read", "read_metadata", "message_counts"]
+__all__ = ["SCHEMA_DIR", "PROFILE", "FOXGLOVE", "FOXGLOVE_CLASSES", "schema_path", "load_schema", "foxglove_class",
+           "descriptor_set", "schema_class", "stamp", "seconds_to_ns", "clean", "McapLog",
+           "open_log", "read", "header", "read_metadata", "message_counts"]

@@ -49,6 +49,7 @@ from ..errors import ModelError
 from . import effects as fx
 from . import identification as ident
 from . import residuals as res
+from .identification.search import map_progress
 
 # --------------------------------------------------------------------------- data
 
@@ -775,10 +776,59 @@ def _candidate_job(args: tuple) -> tuple[dict[str, Any], Fit, list]:
                                bands=bands)
 
 
+class FitCount:
+    """Counts the model fits of a diagnosis for ``on_progress(done, total)``.
+
+    The total is an estimate revised as the selection goes: the baseline fit(s), then
+    per remaining round the candidates still applicable (one fewer each round); when the
+    selection stops it is the number of fits made.
+    """
+
+    def __init__(self, on_progress: Callable[[int, int], None] | None, /) -> None:
+        self.on_progress = on_progress
+        self.done = 0
+        self.total = 0
+
+    def plan(self, *, rounds: int, candidates: int, before: int = 0) -> None:
+        """Expect ``before`` more fits, then ``rounds`` more rounds, the next one of
+        ``candidates`` fits (one fewer each later round)."""
+        self.total = self.done + before + sum(max(candidates - r, 1)
+                                              for r in range(max(rounds, 0)))
+        self.tell()
+
+    def add(self, n: int = 1, /) -> None:
+        self.done += n
+        self.total = max(self.total, self.done)
+        self.tell()
+
+    def finish(self) -> None:
+        self.total = self.done
+        self.tell()
+
+    def tell(self) -> None:
+        if self.on_progress is not None:
+            self.on_progress(self.done, self.total)
+
+    def reporter(self) -> Callable[[int, int], None]:
+        """The callback for :func:`pipeline.model.identification.map_progress` (absolute
+        counts), keeping :attr:`done` in step."""
+        def report(done: int, total: int) -> None:
+            self.done = done
+            self.total = max(self.total, done)
+            self.tell()
+        return report
+
+
+def _applicable(names: Sequence[str] | None, effects: Sequence[str]) -> list[str]:
+    return [n for n in (names if names is not None else fx.names())
+            if not fx.get(n).applicable(tuple(effects))]
+
+
 def rank(prob: Problem, current: Fit, cur_preds: list[np.ndarray], /, *,
          settings: Settings, names: Sequence[str] | None = None,
          progress: Callable[[str], None] | None = None,
-         mapper: parallel.Mapper | None = None) -> tuple[list[dict], dict[str, Any]]:
+         mapper: parallel.Mapper | None = None,
+         count: FitCount | None = None) -> tuple[list[dict], dict[str, Any]]:
     """Refit every applicable effect on top of ``current``; rank by held-out gap.
 
     Returns the ranking (best first; effects that cannot be added come last with their
@@ -789,6 +839,7 @@ def rank(prob: Problem, current: Fit, cur_preds: list[np.ndarray], /, *,
     ``preds``, ``from``, identification RSS and held-out gap before and after). The
     candidate fits run on ``mapper`` (:func:`pipeline.parallel.mapper`; None: in this
     process); every fit is deterministic (seeded), so the result does not depend on it.
+    ``count`` (a :class:`FitCount`) is advanced as the candidate fits finish.
     """
     bands = model_bands(current, prob.ctx, settings)
     cur_gap = gap_measures(prob.heldout, cur_preds, settings=settings, bands=bands)
@@ -803,7 +854,12 @@ def rank(prob: Problem, current: Fit, cur_preds: list[np.ndarray], /, *,
             continue
         todo.append(name)
     jobs = [(prob, current, cur_preds, cur_gap, n, settings, bands) for n in todo]
-    if mapper is not None and len(jobs) > 1:
+    if count is not None and count.on_progress is not None:
+        results = map_progress(mapper if mapper is not None and len(jobs) > 1
+                               else parallel.INPROCESS, _candidate_job, jobs,
+                               on_progress=count.reporter(), done=count.done,
+                               total=max(count.total, count.done + len(jobs)))
+    elif mapper is not None and len(jobs) > 1:
         results = mapper.map(_candidate_job, jobs)
     else:
         results = [_candidate_job(j) for j in jobs]
@@ -890,17 +946,21 @@ def selected(entry: Mapping[str, Any], gap_before: Mapping[str, Any], /, *,
 def _select(prob: Problem, base_fit: Fit, cur_preds: list[np.ndarray],
             base_gap: Mapping[str, Any], /, *, settings: Settings,
             mapper: parallel.Mapper | None,
-            say: Callable[[str], None]) -> tuple:
+            say: Callable[[str], None], count: FitCount | None = None) -> tuple:
     """Forward selection (issue part 3); returns the final state and the rounds."""
     ctx = prob.ctx
     current, steps, rounds = base_fit, [], []
     first_ranking: list[dict] = []
     gap_now = base_gap
     reason = "maximum number of effects reached"
+    names = list(settings.candidates) or None
     for r in range(settings.max_effects):
+        if count is not None:
+            count.plan(rounds=settings.max_effects - r,
+                       candidates=len(_applicable(names, current.spec.effects)))
         ranking, fits = rank(prob, current, cur_preds, settings=settings,
-                             names=list(settings.candidates) or None, mapper=mapper,
-                             progress=lambda n: say(f"round {r + 1}: {n}"))
+                             names=names, mapper=mapper,
+                             progress=lambda n: say(f"round {r + 1}: {n}"), count=count)
         inc = fits.pop("__incumbent__", None)
         improved = None
         if inc is not None:
@@ -932,7 +992,8 @@ def _select(prob: Problem, base_fit: Fit, cur_preds: list[np.ndarray],
 
 def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
              starts: Sequence[Mapping[str, float]] = (),
-             progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+             progress: Callable[[str], None] | None = None,
+             on_progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """The whole diagnosis (issue parts 1-3) on a loaded problem; returns the result dict.
 
     Parameters
@@ -942,6 +1003,12 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
         External points (e.g. the identify stage's optimum). Not used as start points
         (the search must not depend on whether identify ran); their identification RSS
         is reported in ``baseline_fit.start_check`` as a check of the search.
+    progress : callable, optional, keyword-only
+        Told what is being fitted (``"round 1: two_body"``).
+    on_progress : callable, optional, keyword-only
+        ``on_progress(done, total)`` in model fits (the baseline's, then every
+        candidate's; the total is re-estimated each round, :class:`FitCount`). The result
+        does not depend on it.
 
     Raises
     ------
@@ -958,12 +1025,16 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
     # Scales of the bilinear break points / Hunt-Crossley reference: from the baseline's
     # linear one-body version on the identification trial, fixed for the whole diagnosis.
     lin_spec = fx.ModelSpec(tuple(e for e in spec.effects if e != "bilinear_body"))
+    count = FitCount(on_progress)
+    count.plan(before=1 if spec == lin_spec else 2, rounds=settings.max_effects,
+               candidates=len(_applicable(list(settings.candidates) or None, spec.effects)))
     say(f"fit baseline {baseline}")
     # The search starts from the neutral point and the seeded population only, never from
     # ``starts`` (identify's optimum): every later fit is seeded from this one, so a start
     # that depends on whether identify ran changed the whole selection (on the sample
     # session a third, false effect). ``starts`` are only a cross-check of the search.
     lin_fit = fit(lin_spec, prob.ident, ctx=prob.ctx, settings=settings)
+    count.add()
     start_check = _start_check(lin_fit, starts, prob=prob, settings=settings)
     x_max, v_max = relative_scales(lin_spec, lin_fit.x_model, ctx=prob.ctx,
                                    height=prob.ident[0].height, settings=settings)
@@ -971,6 +1042,8 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
     prob = replace(prob, ctx=ctx)
     base_fit = lin_fit if spec == lin_spec else fit(
         spec, prob.ident, ctx=ctx, settings=settings, starts=[lin_fit.values])
+    if spec != lin_spec:
+        count.add()
     sim = Simulator(spec, ctx, settings)
     all_preds = sim.predict(base_fit.x_model, prob.trials)
     bands = model_bands(base_fit, ctx, settings)
@@ -986,7 +1059,8 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
                          initializer=_worker_init,
                          initargs=(tuple(settings.effect_modules),)) as m:
         out = _select(prob, base_fit, cur_preds, base_gap, settings=settings, mapper=m,
-                      say=say)
+                      say=say, count=count)
+    count.finish()
     current, cur_preds, gap_now, steps, rounds, first_ranking, reason = out
     effects_sel = [s["effect"] for s in steps]
     remaining = gap_now["rms_N"]

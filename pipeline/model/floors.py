@@ -46,7 +46,7 @@ import dataclasses
 import math
 import os
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -55,6 +55,7 @@ from ..config import FloorsConfig
 from ..errors import ConfigError
 from ..parallel import INPROCESS, Mapper
 from . import newmark
+from .identification.search import map_progress
 
 SWEEP_NAMES = ("building_zeta", "raised_zeta", "building_mass", "raised_mass",
                "building_freq", "raised_freq")
@@ -360,10 +361,21 @@ def _contact_ended(res: Any, *, duration: float, dt: float) -> np.ndarray:
 
 
 # =========================================================================== peaks and IPE
+OnProgress = Callable[[int, int], None]
+"""``on_progress(done, total)``: cases simulated so far, of how many."""
+
+
 def _map(tasks: list[tuple[dict[str, np.ndarray], dict[str, Any]]], *,
-         mapper: Mapper | None, label: str) -> list[dict[str, np.ndarray]]:
-    """``run_chunk(params, **kw)`` for every task, in order, on ``mapper`` (or in-process)."""
-    return (mapper or INPROCESS).map(run_task, tasks, label=label)
+         mapper: Mapper | None, label: str, on_progress: OnProgress | None = None,
+         done: int = 0, total: int = 0) -> list[dict[str, np.ndarray]]:
+    """``run_chunk(params, **kw)`` for every task, in order, on ``mapper`` (or in-process);
+    with ``on_progress``, told the cases done as chunks finish (no progress bar of its
+    own)."""
+    m = mapper or INPROCESS
+    if on_progress is None:
+        return m.map(run_task, tasks, label=label)
+    return map_progress(m, run_task, tasks, on_progress=on_progress, done=done, total=total,
+                        weight=[int(t[0]["mass"].size) for t in tasks])
 
 
 def initial_windows(human_freq_hz: np.ndarray, /, *, window_periods: float,
@@ -376,7 +388,8 @@ def initial_windows(human_freq_hz: np.ndarray, /, *, window_periods: float,
 def peaks(cases: Mapping[str, np.ndarray], /, *, rigid: bool, height_m: float, g: float,
           dt: float, coupling: str, window_periods: float, min_window_s: float,
           max_window_s: float, chunk_size: int, mapper: Mapper | None = None,
-          label: str = "floors") -> dict[str, np.ndarray]:
+          label: str = "floors",
+          on_progress: OnProgress | None = None) -> dict[str, np.ndarray]:
     """Peak child force of every case, each simulated until its contact has ended.
 
     Each case starts with :func:`initial_windows`; the cases whose first contact has not
@@ -401,7 +414,10 @@ def peaks(cases: Mapping[str, np.ndarray], /, *, rigid: bool, height_m: float, g
     mapper
         The :class:`pipeline.parallel.Mapper` to run the chunks on (None: in this process).
     label
-        Progress label.
+        Progress label (a progress bar per pass, when ``on_progress`` is not given).
+    on_progress
+        ``on_progress(done, total)`` in cases simulated, told as chunks finish; the cases
+        rerun with a longer window add to both.
 
     Returns
     -------
@@ -418,6 +434,7 @@ def peaks(cases: Mapping[str, np.ndarray], /, *, rigid: bool, height_m: float, g
            "contact_duration": np.full(n, np.nan), "window_s": window.copy(),
            "peak_reached": np.zeros(n, bool)}
     todo = np.arange(n)
+    done, total = 0, n
     while todo.size:
         tasks, index = [], []
         for dur in np.unique(window[todo]):
@@ -429,7 +446,10 @@ def peaks(cases: Mapping[str, np.ndarray], /, *, rigid: bool, height_m: float, g
                                "duration": float(dur), "g": g}))
                 index.append(idx)
         ended = np.zeros(n, bool)
-        for idx, res in zip(index, _map(tasks, mapper=mapper, label=label)):
+        results = _map(tasks, mapper=mapper, label=label, on_progress=on_progress,
+                       done=done, total=total)
+        done += int(todo.size)
+        for idx, res in zip(index, results):
             out["peak"][idx] = res["peak"]
             out["t_peak"][idx] = res["t_peak"]
             out["contact_duration"][idx] = res["contact_duration"]
@@ -442,12 +462,14 @@ def peaks(cases: Mapping[str, np.ndarray], /, *, rigid: bool, height_m: float, g
         again = todo[~ended[todo] & (window[todo] < max_window_s)]
         window[again] = np.minimum(2.0 * window[again], max_window_s)
         todo = again
+        total += int(todo.size)
     return out
 
 
 def ipe_cases(cases: Mapping[str, np.ndarray], /, *, config: FloorsConfig,
               mapper: Mapper | None = None, coupling: str | None = None, dt: float | None = None,
-              label: str = "floors") -> dict[str, np.ndarray]:
+              label: str = "floors",
+              on_progress: OnProgress | None = None) -> dict[str, np.ndarray]:
     """Interactive and non-interactive peaks and the IPE of every case.
 
     Parameters
@@ -460,6 +482,9 @@ def ipe_cases(cases: Mapping[str, np.ndarray], /, *, config: FloorsConfig,
         The :class:`pipeline.parallel.Mapper` to run on, or None to run in this process.
     coupling, dt
         Override the config's coupling scheme / time step (s).
+    on_progress
+        ``on_progress(done, total)`` in simulated cases (the interactive ones, then one
+        rigid-ground case per human; reruns add to both counts).
 
     Returns
     -------
@@ -477,14 +502,25 @@ def ipe_cases(cases: Mapping[str, np.ndarray], /, *, config: FloorsConfig,
                   window_periods=config.window_periods, min_window_s=config.min_window_s,
                   max_window_s=config.max_window_s, chunk_size=config.chunk_size,
                   mapper=mapper)
-    inter = peaks(cases, rigid=False, label=f"{label} interactive", **common)
     # The rigid-ground model depends on the human only: simulate each human once.
     human = np.stack([np.asarray(cases[k], float) for k in
                       ("human_mass", "human_freq", "human_zeta")], axis=1)
     uniq, inverse = np.unique(human, axis=0, return_inverse=True)
     inverse = inverse.ravel()
     ucases = {"human_mass": uniq[:, 0], "human_freq": uniq[:, 1], "human_zeta": uniq[:, 2]}
-    non = peaks(ucases, rigid=True, label=f"{label} rigid", **common)
+    told = [0]  # cases of the interactive runs (reruns included), as last told
+
+    def tell_inter(done: int, total: int) -> None:
+        told[0] = total
+        on_progress(done, total + len(uniq))
+
+    def tell_rigid(done: int, total: int) -> None:
+        on_progress(told[0] + done, told[0] + total)
+
+    inter = peaks(cases, rigid=False, label=f"{label} interactive",
+                  on_progress=tell_inter if on_progress else None, **common)
+    non = peaks(ucases, rigid=True, label=f"{label} rigid",
+                on_progress=tell_rigid if on_progress else None, **common)
     fi, fn = inter["peak"], non["peak"][inverse]
     weight = np.asarray(cases["human_mass"], float) * config.g
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -501,7 +537,8 @@ def ipe_cases(cases: Mapping[str, np.ndarray], /, *, config: FloorsConfig,
 
 def compute_sweeps(config: FloorsConfig, /, *, mapper: Mapper | None = None,
                    coupling: str | None = None, dt: float | None = None,
-                   names: Sequence[str] = SWEEP_NAMES) -> dict[str, dict[str, Any]]:
+                   names: Sequence[str] = SWEEP_NAMES,
+                   on_progress: OnProgress | None = None) -> dict[str, dict[str, Any]]:
     """Run the named sweeps (all six by default) in one batch; results shaped (nv, nm, nf).
 
     Parameters
@@ -515,6 +552,8 @@ def compute_sweeps(config: FloorsConfig, /, *, mapper: Mapper | None = None,
         Override the config's coupling scheme / time step (s).
     names
         The sweeps to run (:data:`SWEEP_NAMES`).
+    on_progress
+        ``on_progress(done, total)`` in simulated cases (:func:`ipe_cases`).
 
     Returns
     -------
@@ -536,7 +575,8 @@ def compute_sweeps(config: FloorsConfig, /, *, mapper: Mapper | None = None,
     tables = [sweep_cases(s, human_mass_kg=config.human_mass_kg,
                           human_freq_hz=config.human_freq_hz) for s in chosen]
     allcases = {k: np.concatenate([t[k] for t in tables]) for k in tables[0]}
-    res = ipe_cases(allcases, config=config, mapper=mapper, coupling=coupling, dt=dt)
+    res = ipe_cases(allcases, config=config, mapper=mapper, coupling=coupling, dt=dt,
+                    on_progress=on_progress)
     out, lo = {}, 0
     shape_hm = (len(config.human_mass_kg), len(config.human_freq_hz))
     for s, t in zip(chosen, tables):
@@ -761,18 +801,21 @@ def released_floor_peak(human: tuple[float, float, float],
     return float(max(-r.fun, f[i]))
 
 
-def released_floor_check(main: Mapping[str, Any], /, *, config: FloorsConfig
-                         ) -> dict[str, Any]:
+def released_floor_check(main: Mapping[str, Any], /, *, config: FloorsConfig,
+                         on_progress: OnProgress | None = None) -> dict[str, Any]:
     """IPE with the floor released from its unloaded position vs at static equilibrium.
 
     Evaluated for the largest human mass, the human frequencies of the grid inside the
     5-20 Hz band and every swept value of each sweep (the cases where the paper places its
     largest errors), both readings solved by :func:`released_floor_peak`; the equilibrium
     reading is also compared with the kernel's stored result (consistency).
+    ``on_progress(done, total)`` is told the sweeps checked.
     """
     out: dict[str, Any] = {}
     rigid_peaks: dict[tuple[float, float, float], float] = {}
-    for name, e in main.items():
+    for i_sweep, (name, e) in enumerate(main.items()):
+        if on_progress is not None and i_sweep:
+            on_progress(i_sweep, len(main))
         s: Sweep = e["sweep"]
         mh_all, fh_all = e["human_mass_kg"], e["human_freq_hz"]
         jm = int(np.argmax(mh_all))
@@ -805,6 +848,8 @@ def released_floor_check(main: Mapping[str, Any], /, *, config: FloorsConfig
                      "released_at": at_rel,
                      "max_abs_diff_vs_kernel_pp": float(dev),
                      "human_mass_kg": float(mh_all[jm]), "n_cases": len(ks) * s.values.size}
+    if on_progress is not None:
+        on_progress(len(main), len(main))
     return out
 
 

@@ -16,8 +16,8 @@ from ..model import residuals as res
 from ..stages import diagnose
 from . import plotting
 
-DPI = 110
-"""Resolution of the diagnosis figures."""
+DPI = plotting.DPI
+"""Resolution of the diagnosis figures, dpi (at least :data:`.plotting.MIN_DPI`)."""
 
 
 # --------------------------------------------------------------------------- text
@@ -85,7 +85,7 @@ def format_verdict(summary: Mapping[str, Any], /) -> str:
 # --------------------------------------------------------------------------- figures
 def write_report(archive_path: str | Path, out: str | Path, /, *,
                  baseline: str = "linear") -> list[str]:
-    """Write the diagnosis figures (PNG) into ``out``; return their paths.
+    """Write the diagnosis figures (PNG, an SVG beside each) into ``out``; return the PNGs.
 
     ``diagnose_<baseline>_curves.png`` (measured vs baseline vs augmented model per
     height), ``diagnose_<baseline>_residual_map.png`` (share of residual energy per phase
@@ -104,21 +104,34 @@ def write_report(archive_path: str | Path, out: str | Path, /, *,
     paths = []
     final = " + ".join(doc["final_fit"]["effects"]) or baseline
     hs = sorted(curves, key=float)
-    fig, axes = plt.subplots(1, max(len(hs), 1), figsize=(3.2 * max(len(hs), 1), 3.2),
+    # at most three panels a row, so that each stays readable at page width
+    ncol = min(max(len(hs), 1), 3)
+    nrow = max(1, math.ceil(len(hs) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 3.3 * nrow + 0.7),
                              sharey=False, squeeze=False)
-    for ax, h in zip(axes[0], hs):
+    for ax, h in zip(axes.ravel(), hs):
         c = curves[h]
         t = 1e3 * np.asarray(c["t"])
         ax.plot(t, c["measured"], "k.", ms=4, label="measured")
         ax.plot(t, c["baseline"], "-", color="tab:red", label=f"baseline ({baseline})")
         ax.plot(t, c["augmented"], "-", color="tab:blue", label=f"augmented ({final})")
-        ax.set_title(f"{h} m ({c['trial_id']})", fontsize=9)
+        ax.set_title(f"drop height {h} m (trial {c['trial_id']})", fontsize=9)
         ax.set_xlabel("time after impact (ms)")
+        ax.set_ylabel("plate force (N)")
         ax.axhline(0, color="0.8", lw=0.5)
-    axes[0][0].set_ylabel("plate force (N)")
+        ax.grid(alpha=0.25)
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    spare = axes.ravel()[len(hs):]
+    for ax in spare:
+        ax.set_visible(False)
+    if len(spare):  # the legend goes into the first empty panel
+        spare[0].set_visible(True)
+        spare[0].axis("off")
+        spare[0].legend(handles, labels, loc="center", fontsize=8, frameon=False)
+        fig.tight_layout()
+    else:
+        fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
+        fig.tight_layout(rect=(0, 0.6 / (3.3 * nrow + 0.7), 1, 1))
     p = out / f"diagnose_{baseline}_curves.png"
     plotting.save(fig, p, dpi=DPI)
     paths.append(str(p))
@@ -153,7 +166,9 @@ def write_report(archive_path: str | Path, out: str | Path, /, *,
     ax.barh(range(len(rk)), vals, color=colors)
     ax.set_yticks(range(len(rk)), [e["effect"] for e in rk], fontsize=8)
     ax.invert_yaxis()
-    ax.axvline(doc["settings"]["min_shrink_pct"], color="k", ls=":", lw=0.8)
+    ax.axvline(doc["settings"]["min_shrink_pct"], color="k", ls=":", lw=0.8,
+               label=f"least shrink to select: {doc['settings']['min_shrink_pct']:g} %")
+    ax.legend(fontsize=7, loc="lower right")
     ax.set_xlabel("held-out gap shrink (%)")
     ax.set_title(f"candidates on the {baseline} baseline (green: selected first)", fontsize=9)
     fig.tight_layout()

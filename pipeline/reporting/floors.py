@@ -25,17 +25,39 @@ from . import plotting
 FIGURES_DIR = "floors_figures"
 
 # =========================================================================== figures
-_VARIED_LABEL = {"human_zeta": r"$\zeta_h$", "floor_mass": "$m_s$ (kg)",
-                 "floor_freq": "$f_s$ (Hz)"}
-_FLOOR_LABEL = {"building": "building floor", "raised": "raised floor"}
+#: Full axis label (with unit) of each swept quantity.
+VARIED_LABEL = {"human_zeta": "human damping ratio ζ_h (%)",
+                "floor_mass": "floor mass m_s (kg)",
+                "floor_freq": "floor natural frequency f_s (Hz)"}
+#: Symbol of each swept quantity in legends and map titles.
+VARIED_SYMBOL = {"human_zeta": "ζ_h", "floor_mass": "m_s", "floor_freq": "f_s"}
+FLOOR_LABEL = {"building": "building floor", "raised": "raised floor"}
+#: Axis labels of Fig. 9 (every panel carries them, with units).
+X_LABEL = "human natural frequency f_h (Hz)"
+Y_LABEL = "impact peak error, IPE (%)"
+MASS_LABEL = "human mass m_h (kg)"
 
 
 def _fmt(varied: str, v: float) -> str:
-    return f"{100 * v:g} %" if varied == "human_zeta" else f"{v:g}"
+    """A swept value with its unit (ζ_h in %, masses in kg, frequencies in Hz)."""
+    return {"human_zeta": f"{100 * v:g} %", "floor_mass": f"{v:g} kg",
+            "floor_freq": f"{v:g} Hz"}.get(varied, f"{v:g}")
+
+
+def _floor_text(s: Sweep) -> str:
+    """The parameters held fixed in a sweep (floor, and the human damping where it is not
+    swept), for the panel titles."""
+    m, f, z = s.floor_params
+    parts = {"floor_mass": f"f_s = {f:g} Hz", "floor_freq": f"m_s = {m:g} kg"}
+    fixed = [f"m_s = {m:g} kg", f"f_s = {f:g} Hz"] if s.varied == "human_zeta" else \
+        [parts[s.varied]]
+    human = [] if s.varied == "human_zeta" else [f"ζ_h = {100 * s.human_zeta_fixed:g} %"]
+    return ", ".join(fixed + [f"ζ_s = {100 * z:g} %"] + human)
 
 
 def figure_names(config: FloorsConfig | None = None, /) -> list[str]:
-    """File names :func:`write_figures` writes for the six sweeps (``config`` is unused)."""
+    """File names (PNG) :func:`write_figures` writes for the six sweeps (``config`` is
+    unused); an SVG with the same stem is written beside each."""
     return ["fig9.png"] + [f"fig9{PANELS[n]}_{n}.png" for n in SWEEP_NAMES]
 
 
@@ -48,15 +70,16 @@ def figures(archive_path: str | os.PathLike, figures_dir: str | os.PathLike | No
     archive_path
         The floors archive (its ``/floors`` group).
     figures_dir
-        Folder of the PNGs (default: ``floors_figures/`` beside the archive).
+        Folder of the figures (default: ``floors_figures/`` beside the archive).
     reuse
-        If every figure of :func:`figure_names` already exists there, return their paths
-        without drawing (for a study that was current, as ``pipeline floors`` does).
+        If every figure of :func:`figure_names` and its SVG already exist there, return
+        their paths without drawing (for a study that was current, as ``pipeline floors``
+        does).
 
     Returns
     -------
     list of str
-        The figure paths, ``fig9.png`` first.
+        The PNG paths, ``fig9.png`` first (an SVG beside each).
 
     Raises
     ------
@@ -66,18 +89,21 @@ def figures(archive_path: str | os.PathLike, figures_dir: str | os.PathLike | No
     archive_path = Path(archive_path)
     out = (archive_path.parent / FIGURES_DIR if figures_dir is None else Path(figures_dir))
     names = figure_names()
-    if reuse and all((out / n).exists() for n in names):
+    if reuse and all((out / n).exists() and plotting.vector_path(out / n).exists()
+                     for n in names):
         return [str(out / n) for n in names]
     return write_figures(read_results(archive_path), out)
 
 
 def write_figures(results: Mapping[str, Any], out_dir: str | os.PathLike, /) -> list[str]:
-    """PNG figures like paper Fig. 9 (a-f), written atomically; returns their paths.
+    """Figures like paper Fig. 9 (a-f), PNG with an SVG beside each, written atomically;
+    returns the PNG paths.
 
     ``fig9.png``: six panels (rows: human damping, floor mass, floor frequency; columns:
-    building, raised floor), IPE against human frequency for the largest and a middle human
-    mass, one colour per swept value. ``fig9<panel>_<sweep>.png``: the IPE over the whole
-    human grid (mass x frequency), one map per swept value.
+    building, raised floor), IPE (%) against the human natural frequency (Hz) for the
+    largest and a middle human mass, one colour per swept value; every panel has its axis
+    labels and units. ``fig9<panel>_<sweep>.png``: the IPE over the whole human grid
+    (mass in kg x frequency in Hz), one map per swept value.
 
     Parameters
     ----------
@@ -89,13 +115,13 @@ def write_figures(results: Mapping[str, Any], out_dir: str | os.PathLike, /) -> 
     Returns
     -------
     list of str
-        The paths written, ``fig9.png`` first.
+        The PNG paths written, ``fig9.png`` first.
     """
     plt = plotting.pyplot()
     out_dir = Path(out_dir)
     paths = []
     entries = results["sweeps"]
-    fig, axes = plt.subplots(3, 2, figsize=(11, 11), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(3, 2, figsize=(12, 13), squeeze=False)
     for name, ax in zip(SWEEP_NAMES, axes.ravel()):  # rows (a b), (c d), (e f)
         if name not in entries:
             ax.set_visible(False)
@@ -109,19 +135,20 @@ def write_figures(results: Mapping[str, Any], out_dir: str | os.PathLike, /) -> 
             col = cmap(iv / max(1, s.values.size - 1))
             for k, im in enumerate(jm):
                 ax.plot(fh, ipe[iv, im], "-" if k == 0 else "--", color=col, lw=1.4,
-                        label=f"{_VARIED_LABEL[s.varied].split(' ')[0]} = {_fmt(s.varied, v)}"
+                        label=f"{VARIED_SYMBOL[s.varied]} = {_fmt(s.varied, v)}"
                         if k == 0 else None)
-        ax.axvspan(*SENSITIVE_BAND_HZ, color="0.9", zorder=0)
-        ax.set_title(f"({s.panel}) {_FLOOR_LABEL[s.floor]}: {s.varied.replace('_', ' ')} "
-                     f"(solid m_h={mh[jm[0]]:g} kg"
-                     + (f", dashed {mh[jm[1]]:g} kg)" if len(jm) > 1 else ")"), fontsize=9)
-        ax.set_ylabel("IPE (%)")
+        ax.axvspan(*SENSITIVE_BAND_HZ, color="0.9", zorder=0,
+                   label=f"{SENSITIVE_BAND_HZ[0]:g}-{SENSITIVE_BAND_HZ[1]:g} Hz band")
+        ax.set_title(f"({s.panel}) {FLOOR_LABEL[s.floor]}, varying "
+                     f"{VARIED_LABEL[s.varied].split(' (')[0]}\n{_floor_text(s)}; solid: m_h = "
+                     f"{mh[jm[0]]:g} kg" + (f", dashed: {mh[jm[1]]:g} kg" if len(jm) > 1 else ""),
+                     fontsize=9)
+        ax.set_xlabel(X_LABEL)
+        ax.set_ylabel(Y_LABEL)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=6, ncol=2)
-    for ax in axes[-1]:
-        ax.set_xlabel("human natural frequency $f_h$ (Hz)")
+        ax.legend(fontsize=6.5, ncol=2)
     fig.suptitle("Impact peak error of a rigid-floor model (eq. 10), fall height "
-                 f"{results['summary']['height_m']:g} m", fontsize=11)
+                 f"{results['summary']['height_m']:g} m (cf. paper Fig. 9)", fontsize=11)
     fig.tight_layout()
     p = out_dir / "fig9.png"
     plotting.save(fig, p)
@@ -135,11 +162,12 @@ def write_figures(results: Mapping[str, Any], out_dir: str | os.PathLike, /) -> 
         nv = s.values.size
         ncol = min(nv, 5)
         nrow = int(math.ceil(nv / ncol))
-        fig, axs = plt.subplots(nrow, ncol, figsize=(3.0 * ncol + 1, 2.6 * nrow + 0.6),
-                                squeeze=False, sharex=True, sharey=True)
+        fig, axs = plt.subplots(nrow, ncol, figsize=(3.2 * ncol + 1.4, 2.9 * nrow + 0.9),
+                                squeeze=False, sharex=True, sharey=True, layout="constrained")
         vmax = float(np.nanmax(ipe)) if np.isfinite(ipe).any() else 1.0
         vmin = min(0.0, float(np.nanmin(ipe))) if np.isfinite(ipe).any() else 0.0
         im = None
+        any_bad = False
         for iv, ax in enumerate(axs.ravel()):
             if iv >= nv:
                 ax.set_visible(False)
@@ -148,18 +176,21 @@ def write_figures(results: Mapping[str, Any], out_dir: str | os.PathLike, /) -> 
                                cmap="magma")
             bad = ~np.asarray(e["peak_reached"], bool)[iv]
             if bad.any():
+                any_bad = True
                 jj, kk = np.nonzero(bad)
                 ax.plot(fh[kk], mh[jj], "x", color="c", ms=4)
-            sym = _VARIED_LABEL[s.varied].split(' ')[0]
-            ax.set_title(f"{sym} = {_fmt(s.varied, s.values[iv])}", fontsize=8)
+            ax.set_title(f"{VARIED_SYMBOL[s.varied]} = {_fmt(s.varied, s.values[iv])}",
+                         fontsize=9)
         for ax in axs[-1]:
-            ax.set_xlabel("$f_h$ (Hz)")
+            ax.set_xlabel(X_LABEL, fontsize=8)
         for ax in axs[:, 0]:
-            ax.set_ylabel("$m_h$ (kg)")
+            ax.set_ylabel(MASS_LABEL, fontsize=8)
         if im is not None:
-            fig.colorbar(im, ax=axs, label="IPE (%)", shrink=0.9)
-        fig.suptitle(f"Fig. 9({s.panel}) {_FLOOR_LABEL[s.floor]}, swept "
-                     f"{s.varied.replace('_', ' ')}", fontsize=10)
+            fig.colorbar(im, ax=axs, label=Y_LABEL, shrink=0.9)
+        fig.suptitle(f"Fig. 9({s.panel}) {FLOOR_LABEL[s.floor]} ({_floor_text(s)}), swept "
+                     f"{VARIED_LABEL[s.varied]}"
+                     + ("; x: contact not ended within the window" if any_bad else ""),
+                     fontsize=10)
         p = out_dir / f"fig9{s.panel}_{name}.png"
         plotting.save(fig, p)
         paths.append(str(p))

@@ -1,8 +1,12 @@
-"""The one plotting setup: a non-interactive matplotlib backend and an atomic figure save.
+"""The one plotting setup: a non-interactive matplotlib backend and one atomic figure save.
 
 Every figure of the package is made with :func:`pyplot` and written with :func:`save`
 (or :func:`png_bytes` for figures embedded in HTML), so no module sets the backend on its
-own and no half-written PNG is ever left behind.
+own, every figure is written at :data:`MIN_DPI` or more, and no half-written file is ever
+left behind. :func:`save` writes the PNG the caller names and an SVG beside it with the
+same stem (``fig1_impact_phases.png`` + ``fig1_impact_phases.svg``): the PNG for pages
+and quick looks, the SVG for print and papers (text stays text, so it can be edited and
+searched).
 """
 
 from __future__ import annotations
@@ -13,8 +17,16 @@ from typing import Any
 
 from ..io.archive import atomic_path
 
-#: Resolution of saved PNG figures unless a caller asks for another.
-DPI = 110
+#: The lowest resolution any figure is written at, dpi (issue 13: "150 dpi or more").
+MIN_DPI = 150
+#: Resolution of saved PNG figures unless a caller asks for more, dpi.
+DPI = MIN_DPI
+#: The vector sibling written beside every PNG (same stem).
+VECTOR_SUFFIX = ".svg"
+
+# SVG text as <text> (not glyph paths): smaller files, searchable and editable labels.
+# A fixed hash salt and no date make the same figure give the same bytes.
+_SVG_RC = {"svg.fonttype": "none", "svg.hashsalt": "pipeline"}
 
 
 def pyplot() -> Any:
@@ -27,23 +39,71 @@ def pyplot() -> Any:
     return plt
 
 
-def save(fig: Any, path: str | Path, /, *, dpi: int = DPI) -> Path:
-    """Write ``fig`` as PNG to ``path`` atomically, close it, and return the path."""
+def resolution(dpi: float | None = None, /) -> int:
+    """The dpi a figure is written at: ``dpi`` raised to :data:`MIN_DPI` if lower.
+
+    A lower request (for instance an older ``[report] dpi = 90``) is raised rather than
+    refused, so an old config still gives readable figures.
+    """
+    return max(int(round(dpi if dpi is not None else DPI)), MIN_DPI)
+
+
+def vector_path(png: str | Path, /) -> Path:
+    """The SVG written beside the PNG ``png`` (same folder, same stem)."""
+    return Path(png).with_suffix(VECTOR_SUFFIX)
+
+
+def save(fig: Any, path: str | Path, /, *, dpi: float = DPI) -> Path:
+    """Write ``fig`` as PNG to ``path`` and as SVG beside it, atomically; close it.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+    path : path
+        The PNG file (must end in ``.png``); the SVG goes to :func:`vector_path`.
+    dpi : float, keyword-only
+        PNG resolution, dots per inch; at least :data:`MIN_DPI` is used
+        (:func:`resolution`). The PNG records it (pHYs chunk).
+
+    Returns
+    -------
+    Path
+        The PNG path (callers embed or list PNGs; the SVG is its sibling).
+
+    Raises
+    ------
+    ValueError
+        If ``path`` does not end in ``.png``.
+    """
     path = Path(path)
+    if path.suffix.lower() != ".png":
+        raise ValueError(f"figure path must end in .png (the SVG goes beside it), got {path}")
+    plt = pyplot()
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        with atomic_path(path, suffix=".png") as tmp:
-            fig.savefig(tmp, format="png", dpi=dpi, bbox_inches="tight")
+        # both written to temporaries first: a failure in either leaves neither half-written
+        with atomic_path(vector_path(path), suffix=VECTOR_SUFFIX) as tmp_svg, \
+                atomic_path(path, suffix=".png") as tmp_png:
+            fig.savefig(tmp_png, format="png", dpi=resolution(dpi), bbox_inches="tight",
+                        pad_inches=0.1)
+            with plt.rc_context(_SVG_RC):
+                fig.savefig(tmp_svg, format="svg", bbox_inches="tight", pad_inches=0.1,
+                            metadata={"Date": None})
     finally:
-        pyplot().close(fig)
+        plt.close(fig)
     return path
 
 
-def png_bytes(fig: Any, /, *, dpi: int = DPI) -> bytes:
-    """``fig`` as PNG bytes (for embedding), then closed."""
+def png_bytes(fig: Any, /, *, dpi: float = DPI) -> bytes:
+    """``fig`` as PNG bytes (for embedding) at :func:`resolution` ``(dpi)``, then closed."""
     buf = io.BytesIO()
     try:
-        fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+        fig.savefig(buf, format="png", dpi=resolution(dpi), bbox_inches="tight",
+                    pad_inches=0.1)
     finally:
         pyplot().close(fig)
     return buf.getvalue()
+
+
+__all__ = ["pyplot", "save", "png_bytes", "resolution", "vector_path", "MIN_DPI", "DPI",
+           "VECTOR_SUFFIX"]

@@ -11,19 +11,272 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..io import archive as arc
 from ..model.identification import PAPER, pct as _pct
 from ..stages import identify as idmod
+from ..stages._common import ArchiveView
 from ..stages.validate import load
 from . import plotting
 
-#: Resolution of the saved figures, dpi.
-DPI = 120
+#: Resolution of the saved figures, dpi (at least :data:`pipeline.reporting.plotting.MIN_DPI`).
+DPI = plotting.DPI
+#: File names of Figs. 5-8, in the order :func:`figures` returns them.
+FIGURE_NAMES = ("fig5_time_histories.png", "fig6_peaks.png", "fig7_interaction.png",
+                "fig8_displacements.png")
+#: One colour per model, so a model keeps its colour across Figs. 5-8.
+MODEL_COLOURS = {"linear": "tab:blue", "bilinear": "tab:orange",
+                 "paper_linear": "tab:green", "paper_bilinear": "tab:red"}
 
 
 # --------------------------------------------------------------------------- figures
+def _colour(model: str) -> str:
+    return MODEL_COLOURS.get(model, "tab:gray")
+
+
+def shown_tests(v: Mapping[str, Any], tests: tuple[str, ...] = ("T02", "T04"), /
+                ) -> list[str]:
+    """The tests drawn in Figs. 5, 7 and 8: those of ``tests`` that were validated, else
+    the first two validated tests."""
+    return [t for t in tests if t in v["per_test"]] or list(v["tests"])[:2]
+
+
+def model_at_samples(history: Mapping[str, Any], sample_t: np.ndarray, /) -> np.ndarray:
+    """The stored simulated plate force at the plate's own sample instants, N.
+
+    ``history`` is the decimated history validate stores (``t`` s after first contact,
+    ``plate_force`` N, every ``history_step_s``); linear interpolation between its points
+    (error below ``step**2 / 8`` times the force's curvature: < 0.01 N for this plate's
+    370 Hz ringing at the default 0.1 ms step). Before contact the model force is zero;
+    after the simulated duration NaN.
+    """
+    return np.interp(np.asarray(sample_t, float), np.asarray(history["t"], float),
+                     np.asarray(history["plate_force"], float), left=0.0, right=np.nan)
+
+
+def fig5(v: Mapping[str, Any], shown: list[str], /) -> Any:
+    """Paper Fig. 5: measured vs model plate force of the representative trials.
+
+    Each model is drawn twice: sampled at the measurement instants (markers joined by
+    lines, what the plate would have recorded at its own rate) and, faint, the continuous
+    simulation. Time in ms after impact, force in N.
+    """
+    plt = plotting.pyplot()
+    prim = v["primary_coupling"]
+    fig, axs = plt.subplots(1, len(shown), figsize=(5.6 * len(shown), 4.0), squeeze=False)
+    for k, (ax, t) in enumerate(zip(axs[0], shown)):
+        e = v["per_test"][t]
+        mt = np.asarray(e["measured_t"], float)
+        rate = 1.0 / float(np.median(np.diff(mt))) if mt.size > 1 else float("nan")
+        (line,) = ax.plot(1e3 * mt, e["measured_f"], "ko-", ms=3.5, lw=1.0, zorder=5,
+                          label=f"measured ({rate:.4g} Hz samples)")
+        line.set_gid("measured")
+        for m in v["models"]:
+            h = e["models"][m][prim]["history"]
+            ax.plot(1e3 * np.asarray(h["t"]), h["plate_force"], "-", color=_colour(m),
+                    lw=0.8, alpha=0.35, zorder=2, label=f"{m} model, continuous")
+            (line,) = ax.plot(1e3 * mt, model_at_samples(h, mt), "s-", color=_colour(m),
+                              ms=3.5, lw=1.0, mfc="none", zorder=4,
+                              label=f"{m} model at the plate's samples")
+            line.set_gid(f"sampled-{m}")
+        ax.axhline(0, color="0.7", lw=0.5)
+        ax.set(title=f"({'ab'[k % 2]}) {t}: drop height {e['drop_height_m']:g} m, trial "
+                     f"{e['trial']}", xlabel="time after impact (ms)",
+               ylabel="plate (total) force (N)", xlim=(-5, 30))
+        ax.title.set_fontsize(10)
+        ax.grid(alpha=0.25)
+    # one legend below both panels: inside, it would hide the ringing being compared
+    handles, labels = axs[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize=8,
+               frameon=False)
+    fig.suptitle(f"Measured and simulated plate force ({prim} coupling; cf. paper Fig. 5)",
+                 fontsize=11)
+    fig.tight_layout(rect=(0, 0.09, 1, 1))
+    return fig
+
+
+def measured_peak_stats(view: ArchiveView, test: str, /, *, window_s: float
+                        ) -> dict[str, float]:
+    """Mean, sd and count of the sampled maximum of the tared force over the accepted
+    trials of ``test`` (N), each trial windowed ``(0, window_s]`` after its impact by
+    the archive view (the samples validate compares against).
+
+    Raises
+    ------
+    ArchiveError
+        If a trial's window holds no or non-finite samples.
+    """
+    peaks = [float(np.max(view.window(tid, start_s=0.0, stop_s=window_s,
+                                      open_start=True).force))
+             for tid in view.accepted(test)]
+    a = np.asarray(peaks, float)
+    return {"mean": float(a.mean()) if a.size else float("nan"),
+            "sd": float(a.std(ddof=1)) if a.size > 1 else float("nan"), "n": int(a.size)}
+
+
+def fig6(v: Mapping[str, Any], sampled: Mapping[str, Mapping[str, float]], /) -> Any:
+    """Paper Fig. 6: measured and estimated peak forces per drop height.
+
+    Measured, as mean ± sd over the accepted trials of each test: the paper's polynomial
+    peak (the Table 1 numbers validate stored, trusted estimates only) and the sampled
+    maximum of the tared windows (``sampled``, from :func:`measured_peak_stats`). The
+    representative trial (what the models were compared with) is a faint marker. Models:
+    total (plate) force, child force on the plate and child force on rigid ground.
+    Forces in N, heights in m.
+    """
+    plt = plotting.pyplot()
+    prim = v["primary_coupling"]
+    tests = list(v["tests"])
+    h = np.array([float(v["per_test"][t]["drop_height_m"]) for t in tests])
+    dx = 0.006 * (np.ptp(h) if h.size > 1 and np.ptp(h) > 0 else 1.0)
+    fig, ax = plt.subplots(figsize=(10.0, 5.0))
+    mean = [float(v["per_test"][t]["table1_mean"]) for t in tests]
+    sd = [float(v["per_test"][t]["table1_std"]) for t in tests]
+    n = [int(v["per_test"][t]["table1_n"]) for t in tests]
+    eb = ax.errorbar(h - dx, mean, yerr=np.nan_to_num(sd), fmt="ks", ms=6, capsize=4, lw=1.2,
+                     zorder=6, label=f"measured F_max, polynomial: mean ± sd (n = "
+                                     f"{min(n)}-{max(n)} trials per height)")
+    eb[0].set_gid("measured-poly-mean")
+    sm = [sampled[t]["mean"] for t in tests]
+    ss = [sampled[t]["sd"] for t in tests]
+    ns = [sampled[t]["n"] for t in tests]
+    eb = ax.errorbar(h + dx, sm, yerr=np.nan_to_num(ss), fmt="D", color="0.45", mfc="white",
+                     ms=5, capsize=4, lw=1.0, zorder=6,
+                     label=f"measured sampled maximum: mean ± sd (n = {min(ns)}-{max(ns)})")
+    eb[0].set_gid("measured-sampled-mean")
+    ax.plot(h, [float(v["per_test"][t]["measured_peak_poly"]) for t in tests], "x",
+            color="0.55", ms=6, zorder=5, label="representative trial, polynomial")
+    for m in v["models"]:
+        c = _colour(m)
+        d = [v["per_test"][t]["models"][m][prim] for t in tests]
+        ax.plot(h, [x["peak_plate"] for x in d], "o-", color=c, lw=1.2,
+                label=f"{m}: total force (plate)")
+        ax.plot(h, [x["peak_child"] for x in d], "^--", color=c, lw=1.0,
+                label=f"{m}: child force, on the plate")
+        ax.plot(h, [x["peak_child_rigid"] for x in d], "v:", color=c, lw=1.0, mfc="none",
+                label=f"{m}: child force, rigid ground")
+    ax.set(xlabel="drop height (m)", ylabel="peak force (N)")
+    ax.set_title(f"Measured and estimated peak impact forces ({prim} coupling; cf. paper "
+                 "Fig. 6)", fontsize=10)
+    ax.grid(alpha=0.25)
+    handles, labels = ax.get_legend_handles_labels()
+    first = [i for i, lab in enumerate(labels) if lab.startswith("measured")]  # measured first
+    order = first + [i for i in range(len(labels)) if i not in first]
+    ax.legend([handles[i] for i in order], [labels[i] for i in order], fontsize=7.5,
+              loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    fig.tight_layout()
+    return fig
+
+
+def contact_end_ms(histories: list[Mapping[str, Any]], /, *, margin_ms: float = 3.0
+                   ) -> float:
+    """The last instant any of ``histories`` has a child force (above 1e-6 of its peak:
+    rounding is not contact), plus ``margin_ms``, ms (the time range where Figs. 7 and 8
+    show the contact); the histories' end if none."""
+    ends, last = [], 0.0
+    for h in histories:
+        t = 1e3 * np.asarray(h["t"], float)
+        last = max(last, float(t[-1]))
+        on = np.zeros(t.size, bool)
+        for key in ("child_force", "child_force_rigid"):
+            if key in h:
+                a = np.abs(np.asarray(h[key], float))
+                on |= a > 1e-6 * float(np.max(a)) if a.size and np.max(a) > 0 else False
+        if on.any():
+            ends.append(float(t[np.nonzero(on)[0][-1]]))
+    return min(max(ends) + margin_ms, last) if ends else last
+
+
+def interaction_pct_curve(history: Mapping[str, Any], /) -> np.ndarray:
+    """``(F_child,rigid(t) - F_child,plate(t)) / max F_child,rigid * 100`` (% of the
+    rigid-ground peak) from a stored history (forces N): the sign of validate's
+    ``interaction_pct`` and of the paper's eq. 10 (positive where the rigid-ground model
+    overestimates)."""
+    rigid = np.asarray(history["child_force_rigid"], float)
+    return 100.0 * (rigid - np.asarray(history["child_force"], float)) / float(np.max(rigid))
+
+
+def fig7(v: Mapping[str, Any], shown: list[str], /) -> Any:
+    """Paper Fig. 7: the child force with and without the plate's dynamics (same child
+    parameters), and below it their difference in % of the rigid-ground peak, where the
+    interaction is visible. Time in ms after impact, force in N.
+    """
+    plt = plotting.pyplot()
+    prim = v["primary_coupling"]
+    fig, axs = plt.subplots(2, len(shown), figsize=(5.6 * len(shown), 5.8), squeeze=False,
+                            sharex="col", gridspec_kw={"height_ratios": [2.2, 1.3]})
+    for k, t in enumerate(shown):
+        top, bot = axs[0, k], axs[1, k]
+        e = v["per_test"][t]
+        for m in v["models"]:
+            d = e["models"][m][prim]
+            hh = d["history"]
+            tt = 1e3 * np.asarray(hh["t"])
+            top.plot(tt, hh["child_force"], "-", color=_colour(m), lw=1.2,
+                     label=f"{m}: on the plate (interactive)")
+            top.plot(tt, hh["child_force_rigid"], "--", color=_colour(m), lw=1.0,
+                     label=f"{m}: on rigid ground")
+            (line,) = bot.plot(tt, interaction_pct_curve(hh), "-", color=_colour(m), lw=1.1,
+                               label=f"{m}: peaks differ by "
+                                     f"{float(d['interaction_pct']):.3g} %")
+            line.set_gid(f"difference-{m}")
+        top.set(title=f"({'ab'[k % 2]}) {t}: drop height {e['drop_height_m']:g} m",
+                ylabel="child force (N)")
+        top.title.set_fontsize(10)
+        bot.axhline(0, color="0.6", lw=0.6)
+        bot.set(xlabel="time after impact (ms)",
+                ylabel="rigid − plate\n(% of rigid-ground peak)",
+                xlim=(0.0, contact_end_ms([e["models"][m][prim]["history"]
+                                           for m in v["models"]])))
+        for ax in (top, bot):
+            ax.grid(alpha=0.25)
+            ax.legend(fontsize=7)
+    fig.suptitle("Child force with and without the interaction with the force plate "
+                 "(cf. paper Fig. 7)", fontsize=11)
+    fig.tight_layout()
+    return fig
+
+
+def fig8(v: Mapping[str, Any], shown: list[str], /) -> Any:
+    """Paper Fig. 8: simulated displacements of (a) the child DOF during contact (mm; the
+    rigid-ground child faint) and (b) the force-plate DOF (µm: it moves ~1000 times less),
+    down positive; time in ms after impact."""
+    plt = plotting.pyplot()
+    prim = v["primary_coupling"]
+    fig, axs = plt.subplots(1, 2, figsize=(11, 4.0))
+    styles = ["-", "--", "-.", ":"]
+    for j, t in enumerate(shown):
+        e = v["per_test"][t]
+        for m in v["models"]:
+            hh = e["models"][m][prim]["history"]
+            tt = 1e3 * np.asarray(hh["t"])
+            ls = styles[j % len(styles)]
+            lab = f"{t} ({e['drop_height_m']:g} m), {m}"
+            # the child panel shows the contact (after it the child flies off and its
+            # displacement runs far negative, flattening the compression)
+            c = tt <= contact_end_ms([hh], margin_ms=1.0)
+            axs[0].plot(tt[c], 1e3 * np.asarray(hh["x_child"])[c], ls, color=_colour(m),
+                        lw=1.2, label=lab)
+            if "x_child_rigid" in hh:
+                axs[0].plot(tt[c], 1e3 * np.asarray(hh["x_child_rigid"])[c], ls,
+                            color=_colour(m), lw=0.7, alpha=0.45, label=f"{lab}, rigid ground")
+            axs[1].plot(tt, 1e6 * np.asarray(hh["x_surface"]), ls, color=_colour(m), lw=1.2,
+                        label=lab)
+    axs[0].set(title="(a) child DOF, during contact", xlabel="time after impact (ms)",
+               ylabel="displacement, down + (mm)")
+    axs[1].set(title="(b) force-plate DOF", xlabel="time after impact (ms)",
+               ylabel="displacement, down + (µm)")
+    for ax in axs:
+        ax.axhline(0, color="0.7", lw=0.5)
+        ax.grid(alpha=0.25)
+        ax.legend(fontsize=7)
+    fig.suptitle(f"Simulated displacements ({prim} coupling; cf. paper Fig. 8)", fontsize=11)
+    fig.tight_layout()
+    return fig
+
+
 def figures(archive_path: str | Path, /, *, out_dir: str | Path,
             tests: tuple[str, str] = ("T02", "T04")) -> list[Path]:
-    """Draw paper Figs. 5-8 as PNG files into ``out_dir`` from ``/validate``.
+    """Draw paper Figs. 5-8 into ``out_dir`` from ``/validate`` (PNG + SVG beside each).
 
     Parameters
     ----------
@@ -37,84 +290,24 @@ def figures(archive_path: str | Path, /, *, out_dir: str | Path,
     Returns
     -------
     list of Path
-        ``fig5_time_histories.png``, ``fig6_peaks.png``, ``fig7_interaction.png``,
-        ``fig8_displacements.png``. Forces in N, time in ms, displacements in mm
-        (converted for display only).
+        The PNGs :data:`FIGURE_NAMES` (an SVG with the same stem beside each). Forces in
+        N, time in ms, displacements in mm and µm (converted for display only).
 
     Raises
     ------
     ArchiveError
-        If validate has not run.
+        If validate has not run, or an accepted trial's window cannot be read (Fig. 6).
     """
-    plt = plotting.pyplot()
     v = load(archive_path)
-    prim = v["primary_coupling"]
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    shown = [t for t in tests if t in v["per_test"]] or list(v["tests"])[:2]
-    models = list(v["models"])
-    written: list[Path] = []
-
-    def save(fig: Any, name: str) -> None:
-        written.append(plotting.save(fig, out_dir / name, dpi=DPI))
-
-    # Fig. 5: measured vs model plate force.
-    fig, axs = plt.subplots(1, len(shown), figsize=(5 * len(shown), 3.6), squeeze=False)
-    for ax, t in zip(axs[0], shown):
-        e = v["per_test"][t]
-        ax.plot(1e3 * e["measured_t"], e["measured_f"], "ko-", ms=3, lw=1, label="measured")
-        for m in models:
-            h = e["models"][m][prim]["history"]
-            ax.plot(1e3 * h["t"], h["plate_force"], label=f"{m} model")
-        ax.set(title=f"{t} ({e['drop_height_m']:.1f} m), trial {e['trial']}",
-               xlabel="time after impact (ms)", ylabel="plate force (N)", xlim=(-5, 30))
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    save(fig, "fig5_time_histories.png")
-
-    # Fig. 6: peaks per height.
-    fig, ax = plt.subplots(figsize=(6, 4))
-    h = [v["per_test"][t]["drop_height_m"] for t in v["tests"]]
-    ax.plot(h, [v["per_test"][t]["measured_peak_poly"] for t in v["tests"]], "ks-",
-            label="measured (poly)")
-    for m in models:
-        ax.plot(h, [v["per_test"][t]["models"][m][prim]["peak_plate"] for t in v["tests"]],
-                "o-", label=f"{m}: total (plate)")
-        ax.plot(h, [v["per_test"][t]["models"][m][prim]["peak_child"] for t in v["tests"]],
-                "^--", label=f"{m}: child")
-    ax.set(xlabel="drop height (m)", ylabel="peak force (N)")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    save(fig, "fig6_peaks.png")
-
-    # Fig. 7: child force with and without plate dynamics.
-    fig, axs = plt.subplots(1, len(shown), figsize=(5 * len(shown), 3.6), squeeze=False)
-    for ax, t in zip(axs[0], shown):
-        for m in models:
-            hh = v["per_test"][t]["models"][m][prim]["history"]
-            ax.plot(1e3 * hh["t"], hh["child_force"], label=f"{m}: interactive")
-            ax.plot(1e3 * hh["t"], hh["child_force_rigid"], "--", label=f"{m}: rigid ground")
-        ax.set(title=t, xlabel="time after impact (ms)", ylabel="child force (N)")
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    save(fig, "fig7_interaction.png")
-
-    # Fig. 8: displacements of both DOFs.
-    fig, axs = plt.subplots(1, 2, figsize=(10, 3.6))
-    for t in shown:
-        for m in models:
-            hh = v["per_test"][t]["models"][m][prim]["history"]
-            axs[0].plot(1e3 * hh["t"], 1e3 * hh["x_child"], label=f"{t} {m}")
-            axs[1].plot(1e3 * hh["t"], 1e3 * hh["x_surface"], label=f"{t} {m}")
-    axs[0].set(title="child DOF", xlabel="time after impact (ms)",
-               ylabel="displacement, down + (mm)")
-    axs[1].set(title="force-plate DOF", xlabel="time after impact (ms)",
-               ylabel="displacement, down + (mm)")
-    for ax in axs:
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    save(fig, "fig8_displacements.png")
-    return written
+    shown = shown_tests(v, tests)
+    with arc.open_read(archive_path) as f:
+        view = ArchiveView(f)
+        sampled = {t: measured_peak_stats(view, t, window_s=float(v["window_s"]))
+                   for t in v["tests"]}
+    figs = (fig5(v, shown), fig6(v, sampled), fig7(v, shown), fig8(v, shown))
+    return [plotting.save(fig, out_dir / name, dpi=DPI)
+            for fig, name in zip(figs, FIGURE_NAMES)]
 
 
 # --------------------------------------------------------------------------- reproduction report

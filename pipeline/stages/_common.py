@@ -33,9 +33,11 @@ from ..io import archive as arc
 from ..model.identification import modal_to_physical
 from ..trial import Trial
 from ._exclusions import NO_MOTION_CAPTURE, exclusions, no_trials_message, require_accepted
+from ._needs import NEEDS, command_of, missing_stages
 
 __all__ = ["NO_MOTION_CAPTURE", "exclusions", "no_trials_message", "require_accepted",
-           "hash_groups", "skip_if_current", "require_stage", "accepted_ids",
+           "hash_groups", "skip_if_current", "require_stage", "missing_stages", "command_of",
+           "warning", "NEEDS", "accepted_ids",
            "identify_record", "Window", "ArchiveView"]
 
 
@@ -61,7 +63,8 @@ def require_stage(f: h5py.File, stage: str, /, *, file: str, first: bool = False
     f : h5py.File
         The open archive.
     stage : str
-        Stage name (also its CLI command).
+        Stage record name (its CLI command, or ``identify_<model>`` /
+        ``diagnose_<baseline>``).
     file : str
         Archive path named in the error.
     first : bool
@@ -70,13 +73,33 @@ def require_stage(f: h5py.File, stage: str, /, *, file: str, first: bool = False
     Raises
     ------
     ArchiveError
-        If ``stage`` has not run (field ``stages/<stage>``).
+        If ``stage`` has not run (field ``stages/<stage>``). The message names every
+        missing earlier stage it needs too, in order, with the commands to run: "needs
+        screen, peaks, represent (run `pipeline screen`, then `pipeline peaks`, then
+        `pipeline represent`)".
     """
     rec = arc.stage_record(f, stage)
     if rec is None:
-        raise ArchiveError(f"{stage} has not run (run `pipeline {stage}`"
-                           f"{' first' if first else ''})", file=file, field=f"stages/{stage}")
+        missing = missing_stages(f, stage) or [stage]
+        if len(missing) == 1:
+            msg = (f"{stage} has not run (run `{command_of(stage)}`"
+                   f"{' first' if first else ''})")
+        else:
+            msg = (f"needs {', '.join(missing)} (run "
+                   + ", then ".join(f"`{command_of(m)}`" for m in missing) + ")")
+        raise ArchiveError(msg, file=file, field=f"stages/{stage}")
     return rec
+
+
+def warning(code: str, message: str, /, **where: Any) -> dict[str, Any]:
+    """One warning of a stage summary: ``{"code", "message", **where}``.
+
+    The shape every stage summary's ``warnings`` list uses (``where``: ``trial``,
+    ``field``, ``parameter``, ``value``, ``bound`` ... whatever locates it), so that
+    ``pipeline run``'s summary table, ``--json`` and the report read them one way.
+    """
+    return {"code": str(code), "message": str(message),
+            **{k: v for k, v in where.items() if v is not None}}
 
 
 def accepted_ids(f: h5py.File, /) -> list[str]:

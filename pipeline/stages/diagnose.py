@@ -50,6 +50,7 @@ from ..io import archive as arc
 from ..model import diagnosis as dg
 from ..model import effects as fx
 from ..model import residuals as res
+from ..progress import task
 from ..trial import Trial
 from . import _common
 
@@ -183,10 +184,15 @@ def load_problem(f: h5py.File, /, *, config: DiagnoseConfig, identify: IdentifyC
         recorded at different plate rates.
     """
     view = _common.ArchiveView(f)
+    if arc.stage_record(f, "screen") is None:
+        # name every missing stage (screen, peaks, represent), not only the nearest
+        _common.require_stage(f, "represent", file=view.file, first=True)
     # nothing accepted at screen: say so and why, before "represent has not run"
     view.require_accepted(stage="diagnose")
     ctx = context(view, identify=identify, dt=config.dt)
     test = _ident_test(f, identify)
+    if f"tests/{test}/represent" not in f:
+        _common.require_stage(f, "represent", file=view.file, first=True)
     view.require_accepted(test, stage="diagnose")
     rp = f"tests/{test}/represent"
     represented = view.represent(test)
@@ -336,7 +342,9 @@ def run(archive_path: str | Path, /, *, config: DiagnoseConfig | None = None,
         prob, rate, excluded, starts = load_problem(f, config=config, identify=identify)
     st = dg.settings(config, identify, rate_hz=rate)
     try:
-        result = dg.diagnose(prob, baseline=baseline, settings=st, starts=starts)
+        with task(f"diagnose {baseline}", unit="fits") as t:
+            result = dg.diagnose(prob, baseline=baseline, settings=st, starts=starts,
+                                 on_progress=t.update)
     except ModelError as exc:
         raise ArchiveError(f"diagnosis failed: {exc}", file=str(archive_path),
                            field="diagnose") from None

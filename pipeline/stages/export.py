@@ -1,15 +1,23 @@
 """Export stage: the session as an MCAP log for Foxglove (``pipeline export-mcap``).
 
-Channels (JSON messages, JSON-schema channels, schemas in ``schemas/mcap/``):
+Channels: ``foxglove.*`` are Foxglove's official protobuf schemas, ``pipeline.*`` JSON
+schemas of ``schemas/mcap/`` (:mod:`pipeline.io.mcaplog`; header profile ``foxglove``;
+frames, lifetimes and the arrow's scale in :mod:`pipeline.stages._mcap_channels`):
 
 ========================  =====================  ==============================================
 topic                     schema                 messages
 ========================  =====================  ==============================================
 ``/trial``                pipeline.TrialInfo     one per trial (also failed ones), at its start
-``/plate``                pipeline.PlateSample   one per plate sample (Fx..Mz in N, N*m; COP m)
+``/plate``                pipeline.PlateSample   one flat message per plate sample (Fx..Mz in
+                                                 N, N*m; COP m): plot ``/plate.Fz``
+``/peaks``                pipeline.TrialPeaks    one flat message per measured trial: F_*, t_*
+``/tf``                   foxglove.FrameTransform  lab -> plate, at each trial's first sample
+``/plate/scene``          foxglove.SceneUpdate   plate outline (frame plate) and the ground
+                                                 reaction arrow at the CoP (frame lab)
 ``/markers``              pipeline.MarkerFrame   one per motion-capture frame (m, lab frame)
-``/markers/scene``        foxglove.SceneUpdate   the same frames as spheres for the 3D panel
-``/events``               pipeline.Event         impact (screen), A-D (peaks) per trial
+``/markers/scene``        foxglove.SceneUpdate   the same frames as spheres (frame lab)
+``/events``               foxglove.Log           ingest failures, screen verdicts, impact
+                                                 (screen) and A-D (peaks) per trial
 ``/model/<model>``        pipeline.ModelSample   representative trials: simulated child and
                                                  plate force of each identified model and of
                                                  the diagnosis's augmented model
@@ -67,12 +75,13 @@ from ..errors import ArchiveError
 from ..io import archive as arc
 from ..io import mcaplog
 from ..model.identification import fitted_curve
+from ..progress import progress
 from . import _mcap_channels as _mcap
 from ._common import ArchiveView, hash_groups
 
 STAGE = "export"
 #: Bump when the channel layout changes, so existing files are rewritten.
-EXPORT_FORMAT = "2"
+EXPORT_FORMAT = "3"
 PLATE_FIELDS = _mcap.PLATE_FIELDS
 
 
@@ -314,32 +323,27 @@ def _write(f: h5py.File, out: Path, config: ExportConfig, input_hash: str) -> di
                                   "export_format": EXPORT_FORMAT,
                                   "archive": str(Path(f.filename).name),
                                   "time_base": "sequential trials, see pipeline.stages.export"})
-        log.channel("/trial", schema="pipeline.TrialInfo")
-        log.channel("/plate", schema="pipeline.PlateSample")
-        if config.markers:
-            log.channel("/markers", schema="pipeline.MarkerFrame")
-            log.channel("/markers/scene", schema="foxglove.SceneUpdate")
-        log.channel("/events", schema="pipeline.Event")
-        for tid in arc.trial_ids(f, status=None):
+        _mcap.declare(log, markers=config.markers)
+        for tid in progress(arc.trial_ids(f, status=None), label="export", unit="trials"):
             g = f["trials"][tid]
-            origin, t0, _t1 = bases[tid]
+            origin, t0, t1 = bases[tid]
             row = view.manifest(tid)
             screen = view.screen(tid) if "screen" in g else {}
-            log.write("/trial", log_time_ns=ns(origin + t0), message={
-                "trial_id": tid, "test": str(row.get("test", "")),
-                "drop_height_m": _mcap.finite(row.get("drop_height_m")),
-                "status": str(g.attrs["status"]), "reason": str(g.attrs.get("reason", "")),
-                "verdict": screen.get("verdict"), "reasons": [str(r) for r in
-                                                              screen.get("reasons", [])],
-                "angle_deg": screen.get("angle_deg"), "representative_of": rep_of.get(tid),
-                "log_offset_s": origin + t0, "source": str(g.attrs.get("source", ""))})
+            source = str(g.attrs.get("source", ""))
+            _mcap.write_trial(log, tid, ns(origin + t0), row=row, status=str(g.attrs["status"]),
+                              reason=str(g.attrs.get("reason", "")), source=source,
+                              screen=screen, representative_of=rep_of.get(tid),
+                              log_offset_s=origin + t0)
             if g.attrs["status"] != "read":
                 continue
             trial = view.trial(tid)
-            _mcap.write_plate(log, trial, origin, str(row.get("test", "")))
+            geo = _mcap.plate_geometry(trial, view.session, file=view.file)
+            _mcap.write_frame(log, tid, ns(origin + t0), geo, lifetime_ns=ns(t1 - t0))
+            _mcap.write_plate(log, trial, origin, str(row.get("test", "")), geo)
             if config.markers and trial.markers is not None:
                 _mcap.write_markers(log, trial, origin)
-            _mcap.write_events(log, tid, origin, screen, view.peaks(tid) if "peaks" in g else {})
+            _mcap.write_results(log, tid, origin, t0, row=row, screen=screen, source=source,
+                                peaks=view.peaks(tid) if "peaks" in g else {})
             if tid in rep_of:
                 exported_models |= _write_models(view, log, tid, origin, rep_of[tid],
                                                  models, config)

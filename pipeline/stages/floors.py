@@ -39,6 +39,7 @@ from ..errors import ArchiveError
 from ..io import archive as arc
 from ..model import floors as model
 from ..model.floors import SWEEP_NAMES, VARIED_UNITS, Sweep
+from ..progress import task
 from . import _common
 
 STAGE = "floors"
@@ -162,21 +163,24 @@ def run(archive_path: str | os.PathLike, /, *, config: FloorsConfig, force: bool
         if current:
             return dict(summary(archive_path), status="current", archive=str(archive_path))
     t0 = time.perf_counter()
-    with parallel.mapper(scheduler, jobs=jobs) as m:
-        main = model.compute_sweeps(config, mapper=m)
+    variants = [(c, float(dt)) for c in config.evidence_couplings for dt in config.evidence_dt
+                if not (c == config.coupling and dt == config.dt)] if config.evidence else []
+    with parallel.mapper(scheduler, jobs=jobs) as m, \
+            task("floors", unit="cases") as t:
+        parts = _Parts(t, 1 + len(variants))
+        main = model.compute_sweeps(config, mapper=m, on_progress=parts.next())
         seconds = time.perf_counter() - t0
         evidence = {}
-        if config.evidence:
-            for coupling in config.evidence_couplings:
-                for dt in config.evidence_dt:
-                    if coupling == config.coupling and dt == config.dt:
-                        continue
-                    evidence[_variant_name(coupling, dt)] = {
-                        "coupling": coupling, "dt": float(dt),
-                        "sweeps": model.compute_sweeps(config, mapper=m, coupling=coupling,
-                                                       dt=dt)}
+        for coupling, dt in variants:
+            evidence[_variant_name(coupling, dt)] = {
+                "coupling": coupling, "dt": dt,
+                "sweeps": model.compute_sweeps(config, mapper=m, coupling=coupling, dt=dt,
+                                               on_progress=parts.next())}
         scheduler_name = m.name
-    released = model.released_floor_check(main, config=config) if config.evidence else {}
+    released = {}
+    if config.evidence:
+        with task("floors: released-floor check", len(main), unit="sweeps") as t:
+            released = model.released_floor_check(main, config=config, on_progress=t.update)
     summ = _study_summary(main, evidence, config=config, seconds=seconds,
                           total_seconds=time.perf_counter() - t0)
     summ["released_floor"] = released
@@ -198,6 +202,32 @@ def run(archive_path: str | os.PathLike, /, *, config: FloorsConfig, force: bool
                     _write_entry(vg.create_group(name), entry, full=False)
         arc.write_stage_record(f, STAGE, config=cfg, input_hash=input_hash)
     return dict(summ, status="ran", archive=str(archive_path))
+
+
+class _Parts:
+    """One progress task over ``n`` runs of the same study (the main sweeps, then the
+    evidence reruns): each run's ``(done, total)`` is added to the runs before it, and the
+    runs still to come are counted as large as the first one."""
+
+    def __init__(self, t: Any, n: int) -> None:
+        self.t, self.n, self.i = t, n, -1
+        self.before = 0      # cases of the runs that ended
+        self.size = 0        # cases of the first run (the estimate for the others)
+        self.last = 0        # total of the current run, as last told
+
+    def next(self) -> Any:
+        """The ``on_progress`` callback of the next run."""
+        self.before += self.last
+        self.last = 0
+        self.i += 1
+
+        def tell(done: int, total: int) -> None:
+            self.last = total
+            if self.i == 0:
+                self.size = total
+            rest = (self.n - 1 - self.i) * self.size
+            self.t.update(self.before + done, self.before + total + rest)
+        return tell
 
 
 def _study_summary(main: Mapping[str, Any], evidence: Mapping[str, Any], *,

@@ -36,10 +36,13 @@ from ..errors import ArchiveError, ConfigError
 from ..io import archive as arc
 from ..model import identification as ident
 from ..model.identification import MODELS, MeasuredTrial, Problem
-from ._common import ArchiveView, hash_groups, identify_record, skip_if_current
+from ..model.identification.problem import progress_units
+from ..progress import task
+from ._common import (ArchiveView, hash_groups, identify_record, require_stage,
+                      skip_if_current, warning)
 
 __all__ = ["MODELS", "inputs", "measured_trial", "load_problem", "run", "load_result",
-           "summary"]
+           "summary", "bound_warnings", "text"]
 
 
 # --------------------------------------------------------------------------- reading inputs
@@ -85,9 +88,14 @@ def load_problem(f: Any, /, *, config: IdentifyConfig, model: str) -> Problem:
     """
     view = ArchiveView(f)
     test = config.identification_test
+    if arc.stage_record(f, "screen") is None:
+        # name every missing stage (screen, peaks, represent), not only the nearest
+        require_stage(f, "represent", file=view.file, first=True)
     # no accepted trial of the identification test: say why (screen's verdicts), not
     # "represent has not run"
     view.require_accepted(test, stage="identify")
+    if f"tests/{test}/represent" not in f:
+        require_stage(f, "represent", file=view.file, first=True)
     rep_id = view.representative(test)
     rep = measured_trial(view, rep_id, window_s=config.window_s)
     n_par = len(ident.LINEAR_NAMES if model == "linear" else ident.BILINEAR_NAMES)
@@ -160,20 +168,97 @@ def run(archive_path: str | Path, /, *, config: IdentifyConfig | None = None,
     _check(config, model)
     record_cfg = {**cfgmod.as_dict(config), "model": model}
     with arc.open_read(archive_path) as f:
+        if arc.stage_record(f, "screen") is None:
+            # name every missing stage (screen, peaks, represent), not only the nearest
+            require_stage(f, "represent", file=str(archive_path), first=True)
         ih = hash_groups(f, inputs(f, model=model, config=config))
         if skip_if_current(f, identify_record(model), config=record_cfg, input_hash=ih,
                            force=force):
             return {**summary(archive_path, model=model), "skipped": True}
         problem = load_problem(f, config=config, model=model)
-    with parallel.mapper(scheduler, jobs=jobs) as m:
-        result = ident.identify_problem(problem, config=config, model=model, mapper=m)
+    with parallel.mapper(scheduler, jobs=jobs) as m, \
+            task(f"identify {model}", progress_units(problem, config=config, model=model),
+                 unit="steps") as t:
+        result = ident.identify_problem(problem, config=config, model=model, mapper=m,
+                                        on_progress=t.update)
         result["scheduler"] = m.name
+    result["warnings"] = bound_warnings(result, config=config)
     with arc.update(archive_path) as f:
         g = arc.replace_group(f.require_group("identify"), model)
         arc.write_dict(g, result)
         arc.write_stage_record(f, identify_record(model), config=record_cfg, input_hash=ih,
                                extra={"seconds": result["seconds"]})
     return {**summary(archive_path, model=model), "skipped": False}
+
+
+#: The ``[identify]`` option holding each coordinate's search range, and the linear grid
+#: step of the coordinates searched on a grid.
+_RANGE_OPTION = {"mass_frac": "mass_range_frac", "freq_hz": "freq_range_hz",
+                 "zeta": "zeta_range", "x_bl_frac": "x_bl_range_frac",
+                 "v_bl_frac": "v_bl_range_frac", "alpha_k": "alpha_k_range",
+                 "alpha_c": "alpha_c_range"}
+_STEP_OPTION = {"mass_frac": "mass_step_frac", "freq_hz": "freq_step_hz",
+                "zeta": "zeta_step"}
+#: Closeness to a bound, as a fraction of the range, of a coordinate without a grid step.
+_NEAR_FRAC = 0.005
+
+
+def bound_warnings(result: dict[str, Any], /, *, config: IdentifyConfig) -> list[dict]:
+    """A warning per identified parameter that sits at a limit of its search range.
+
+    "At a limit" is within half a grid step (``[identify] mass_step_frac``,
+    ``freq_step_hz``, ``zeta_step``) of the range's end, or within 0.5 % of the range
+    for the coordinates searched without a grid (the bilinear break points and ratios).
+    The optimum may then lie outside the range: the value is a bound, not an estimate.
+    The fitted impact-time shift at its bound counts too when it is used
+    (``fit_time_offset``).
+
+    Parameters
+    ----------
+    result : dict
+        An identification result (``names``, ``parameters``, ``model``; as stored in
+        ``/identify/<model>``).
+    config : IdentifyConfig, keyword-only
+        The config the result was identified with (its ranges and steps).
+
+    Returns
+    -------
+    list of dict
+        ``{"code": "parameter_at_bound", "message", "model", "parameter", "value",
+        "bound", "side", "field"}`` per parameter (``field``: the ``[identify]`` option
+        of the range).
+    """
+    out = []
+    model = str(result.get("model", ""))
+    params = result.get("parameters", {})
+    for name in result.get("names", []):
+        option = _RANGE_OPTION.get(name)
+        if option is None or name not in params:
+            continue
+        lo, hi = (float(v) for v in getattr(config, option))
+        value = float(params[name])
+        step = _STEP_OPTION.get(name)
+        tol = (0.5 * float(getattr(config, step)) if step is not None
+               else _NEAR_FRAC * (hi - lo))
+        for side, bound in (("lower", lo), ("upper", hi)):
+            if abs(value - bound) <= tol + 1e-12 * max(1.0, abs(bound)):
+                out.append(warning(
+                    "parameter_at_bound",
+                    f"{model} {name} = {value:.4g} is at the {side} bound {bound:g} of its "
+                    f"search range ([identify] {option} = [{lo:g}, {hi:g}]): the best value "
+                    f"may lie outside it", model=model, parameter=name, value=value,
+                    bound=bound, side=side, field=f"identify.{option}"))
+                break
+    if result.get("time_offset_fitted") and result.get("offset_at_bound"):
+        b = float(config.time_offset_bound_s)
+        out.append(warning(
+            "parameter_at_bound",
+            f"{model} fitted impact-time shift {float(result['time_offset_s']):.3g} s is at "
+            f"its bound +-{b:g} s ([identify] time_offset_bound_s)", model=model,
+            parameter="time_offset_s", value=float(result["time_offset_s"]), bound=b,
+            side="lower" if float(result["time_offset_s"]) < 0 else "upper",
+            field="identify.time_offset_bound_s"))
+    return out
 
 
 def load_result(archive_path: str | Path, /, *, model: str) -> dict[str, Any]:
@@ -211,7 +296,7 @@ def summary(archive_path: str | Path, /, *, model: str = "linear") -> dict[str, 
         "x_max_m": r["x_max"], "v_max_m_s": r["v_max"], "seconds": r["seconds"],
         "rms_residual_n": r["rms_residual_n"], "noise_sd_n": r["noise_sd_n"],
         "at_bounds": list(r["at_bounds"]), "offset_at_bound": bool(r["offset_at_bound"]),
-        "scheduler": r.get("scheduler")}
+        "scheduler": r.get("scheduler"), "warnings": _stored_warnings(archive_path, r, model)}
     if "grid" in r:
         out["grid"] = {"n_evaluations": int(r["grid"]["n_evaluations"]),
                        "best_cost_n2": r["grid"]["best_cost"],
@@ -230,3 +315,34 @@ def summary(archive_path: str | Path, /, *, model: str = "linear") -> dict[str, 
                                      "std": u["parameters"][n]["std"]} for n in r["names"]},
                               "correlation": u["correlation"]}
     return json.loads(arc.dumps(out))
+
+
+def _stored_warnings(archive_path: str | Path, r: dict[str, Any], model: str, /) -> list[dict]:
+    """The result's stored warnings; for an archive written before they were stored, the
+    same check with the config identify recorded."""
+    if "warnings" in r:
+        return list(r["warnings"])
+    with arc.open_read(archive_path) as f:
+        cfg = ArchiveView(f).identify_config(model)
+    return bound_warnings(r, config=cfg)
+
+
+def _fmt(v: Any) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+def text(summary: dict[str, Any], /) -> str:
+    """The short human summary ``pipeline identify`` prints (warnings included)."""
+    s = summary
+    params = ", ".join(f"{k} {_fmt(v)}" for k, v in s["parameters"].items())
+    lines = [f"identify {s['model']} on {s['test']} (representative trial {s['trial']}): "
+             f"{params}",
+             f"  cost {s['cost_n2']:.4g} N^2 over {s['n_samples']} samples; rms residual "
+             f"{s['rms_residual_n']:.3g} N (noise {s['noise_sd_n']:.3g} N); "
+             f"{s['seconds']:.1f} s"]
+    u = s.get("uncertainty")
+    if u:
+        lines.append(f"  spread over {u['n_repetitions']} repetitions: " + ", ".join(
+            f"{n} {_fmt(u[n]['mean'])} +- {_fmt(u[n]['std'])}" for n in s["parameters"]))
+    lines += [f"  warning: {w['message']}" for w in s.get("warnings", [])]
+    return "\n".join(lines)

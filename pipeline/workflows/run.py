@@ -4,8 +4,12 @@
 report::
 
     ingest -> screen -> peaks -> represent -> identify (linear, bilinear) -> validate
-           -> diagnose (linear baseline) -> floors (defaults, then its Fig. 9 PNGs)
+           -> diagnose (linear baseline) -> tables (CSV + /tables)
+           -> floors (defaults, then its Fig. 9 PNGs)
            -> export (MCAP) -> report (HTML, :mod:`pipeline.reporting.html`)
+
+The session is loaded and checked (:func:`pipeline.io.session.load_session`) before any
+stage runs: a mistyped path or a broken session.toml/manifest.csv fails at once.
 
 Output layout in ``out``::
 
@@ -14,8 +18,13 @@ Output layout in ``out``::
     out/floors_figures/  its Fig. 9 PNGs (:mod:`pipeline.reporting.floors`)
     out/session.mcap     the MCAP log (``export``)
     out/report/          index.html + PNG figures (``report``)
+    out/tables/          one CSV per tidy table (``tables``)
     out/.stamps/<stage>  one small JSON file per stage, rewritten each time the stage ends
-                         ran or current; the Makefile's targets (see README)
+                         ran or current (status, seconds, key result, warnings); the
+                         Makefile's targets (see README)
+    out/.stamps/<stage>.failed  the same for a stage that failed or was not run (removed
+                         when it completes): :func:`summary_from_stamps` reads both, so
+                         ``make run`` ends with the same table as ``pipeline run``
 
 The steps are :data:`STAGES` (name, the function called, what it needs, how to call it),
 imported statically. Each step decides itself whether it is current (same inputs, same
@@ -32,6 +41,7 @@ How each step is called::
     identify.run(archive, config=cfg.identify, model="linear"|"bilinear", force=force)
     diagnose.run(archive, config=cfg.diagnose, identify=cfg.identify,
                  baseline="linear", force=force)
+    tables.run(archive, out=out/tables, force=force)
     floors.run(out/floors.h5, config=cfg.floors, force=force), then
         reporting.floors.figures(out/floors.h5)          (redrawn unless current)
     export.run(archive, out=out/session.mcap, config=cfg.export, force=force)
@@ -41,7 +51,9 @@ How each step is called::
 
 from __future__ import annotations
 
+import datetime as _dt
 import difflib
+import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,19 +62,23 @@ from typing import Any, Callable, Mapping
 import h5py
 
 from .. import config as cfgmod
-from ..errors import ConfigError, PipelineError
+from ..errors import ArchiveError, ConfigError, PipelineError
 from ..io import archive as arc
+from ..io.session import load_session
+from ..progress import duration
 from ..reporting import diagnose as diagnose_report
 from ..reporting import floors as floors_report
 from ..reporting import html
 from ..stages import (diagnose, export, floors, identify, ingest, peaks, represent, screen,
-                      validate)
+                      tables, validate)
 
 ARCHIVE_NAME = "archive.h5"
 FLOORS_NAME = "floors.h5"
 MCAP_NAME = "session.mcap"
 REPORT_DIR = "report"
+TABLES_DIR = "tables"
 STAMP_DIR = ".stamps"
+FAILED_SUFFIX = ".failed"
 
 #: Statuses a stage can end with. Stamps are written for the first two.
 STATUSES = ("ran", "current", "failed", "not run")
@@ -105,7 +121,8 @@ class StageSpec:
     calls : tuple of (label, Call)
         The ``run()`` calls making up the stage (identify: one per model).
     target : str
-        Which file the stage writes: 'archive', 'floors', 'mcap' or 'report'.
+        Which file the stage writes: 'archive', 'floors', 'mcap', 'report' or 'tables'
+        (the archive and the CSV folder).
     """
 
     name: str
@@ -171,6 +188,10 @@ def _export_call(ctx: Context) -> tuple[Any, dict[str, Any]]:
                          "force": ctx.force}
 
 
+def _tables_call(ctx: Context) -> tuple[Any, dict[str, Any]]:
+    return ctx.archive, {"out": ctx.out / TABLES_DIR, "force": ctx.force}
+
+
 def _report_call(ctx: Context) -> tuple[Any, dict[str, Any]]:
     return ctx.archive, {"out": ctx.out / REPORT_DIR, "config": ctx.config.report,
                          "floors": ctx.floors, "force": ctx.force}
@@ -189,6 +210,8 @@ STAGES: tuple[StageSpec, ...] = (
               (("validate", _archive_call("validate")),)),
     StageSpec("diagnose", diagnose.run, ("identify",),
               (("diagnose linear", _diagnose_call),)),
+    StageSpec("tables", tables.run, ("ingest",), (("tables", _tables_call),),
+              target="tables"),
     StageSpec("floors", run_floors, (), (("floors", _floors_call),), target="floors"),
     StageSpec("export", export.run, ("ingest",), (("export", _export_call),), target="mcap"),
     StageSpec("report", html.run, ("ingest",), (("report", _report_call),), target="report"),
@@ -246,45 +269,86 @@ def _records(path: Path) -> dict[str, str]:
 
 def _target_path(ctx: Context, s: StageSpec) -> Path:
     return {"archive": ctx.archive, "floors": ctx.floors, "mcap": ctx.out / MCAP_NAME,
-            "report": ctx.out / REPORT_DIR / "index.html"}[s.target]
+            "report": ctx.out / REPORT_DIR / "index.html",
+            "tables": ctx.out / TABLES_DIR}[s.target]
 
 
-def _fingerprint(path: Path) -> tuple[int, int, int] | None:
+def _fingerprint(path: Path) -> Any:
+    """``(inode, mtime, size)`` of a file, of every file in a folder, or None."""
     try:
+        if path.is_dir():
+            return tuple(sorted((p.name, *_fingerprint(p)) for p in path.iterdir()
+                                if p.is_file()))
         st = path.stat()
     except FileNotFoundError:
         return None
     return (st.st_ino, st.st_mtime_ns, st.st_size)
 
 
-def _write_stamp(ctx: Context, name: str, status: str, detail: Mapping[str, Any]) -> None:
-    """Rewrite ``out/.stamps/<name>`` (atomically) so make sees the stage as up to date."""
-    text = arc.dumps({"stage": name, "status": status, "detail": detail}) + "\n"
-    arc.write_text_atomic(ctx.out / STAMP_DIR / name, text)
+def _snapshot(ctx: Context, s: StageSpec) -> Any:
+    """What tells whether the stage wrote anything: stage records and/or files."""
+    target = _target_path(ctx, s)
+    if s.target in ("archive", "floors"):
+        return _records(target)
+    if s.target == "tables":
+        return (_records(ctx.archive), _fingerprint(target))
+    return _fingerprint(target)
+
+
+def _stamp_path(out: Path, name: str, *, failed: bool = False) -> Path:
+    return out / STAMP_DIR / (name + (FAILED_SUFFIX if failed else ""))
+
+
+def _write_stamp(ctx: Context, entry: Mapping[str, Any]) -> None:
+    """Record a stage's end in ``out/.stamps`` (atomically).
+
+    ``<stage>`` (make's target) for ran/current, and the ``.failed`` record of an earlier
+    failure is removed; ``<stage>.failed`` for failed/not run, and an older ``<stage>``
+    is removed (so make retries the stage, whose last attempt did not complete). Both
+    hold the entry without its full summary: status, seconds, key result, warnings,
+    reason, error, and when it ended.
+    """
+    name = entry["stage"]
+    doc = {k: v for k, v in entry.items() if k != "summary"}
+    doc["finished_utc"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    ok = entry["status"] in ("ran", "current")
+    arc.write_text_atomic(_stamp_path(ctx.out, name, failed=not ok), arc.dumps(doc) + "\n")
+    _stamp_path(ctx.out, name, failed=ok).unlink(missing_ok=True)
 
 
 def _call_stage(ctx: Context, s: StageSpec) -> dict[str, Any]:
     """Run one stage's calls; return its entry of the run summary."""
     t0 = time.perf_counter()
     fn = s.run
-    target = _target_path(ctx, s)
     results: dict[str, Any] = {}
     ran = False
     for label, make_call in s.calls:
-        before_rec, before_fp = _records(target), _fingerprint(target)
+        before = _snapshot(ctx, s)
         arg, kwargs = make_call(ctx)
         result = fn(arg, **kwargs)
         results[label] = result
         skipped = isinstance(result, Mapping) and bool(result.get("skipped"))
-        if s.target in ("archive", "floors"):
-            changed = _records(target) != before_rec
-        else:
-            changed = _fingerprint(target) != before_fp
+        changed = _snapshot(ctx, s) != before
         ran = ran or (changed and not skipped)
     entry: dict[str, Any] = {"stage": s.name, "status": "ran" if ran else "current",
                              "seconds": round(time.perf_counter() - t0, 3)}
     entry["summary"] = results[s.calls[0][0]] if len(s.calls) == 1 else results
+    entry["result"] = key_result(s.name, entry["summary"])
+    entry["warnings"] = stage_warnings(s.name, entry["summary"])
     return entry
+
+
+def _error(exc: Exception) -> dict[str, Any]:
+    """A failed stage's error as the CLI's JSON error document holds it."""
+    kind = {"InputError": "input_error", "ConfigError": "config_error",
+            "ArchiveError": "archive_error", "ModelError": "model_error"}
+    code = getattr(exc, "code", None) or (
+        "os_error" if isinstance(exc, OSError) else kind.get(type(exc).__name__,
+                                                             "pipeline_error"))
+    return {"code": str(code), "type": type(exc).__name__,
+            "message": str(getattr(exc, "detail", None) or exc),
+            **{k: (None if getattr(exc, k, None) is None else str(getattr(exc, k)))
+               for k in ("file", "trial", "field")}}
 
 
 def failed_trials(archive_path: str | Path, /) -> list[dict[str, str]]:
@@ -320,13 +384,18 @@ def run(session: str | Path, /, *, out: str | Path, config: cfgmod.Config | None
     dict
         ``session``, ``out``, ``ok`` (no stage failed), ``complete`` (every selected
         stage ran or was current: none missing), ``stages`` (one entry per
-        selected stage: ``stage``, ``status``, ``seconds``, ``summary`` or ``reason``),
+        selected stage: ``stage``, ``status``, ``seconds``, ``summary``, ``result`` (the
+        key result), ``warnings`` (lines), or ``reason`` and, for a failed stage,
+        ``error`` (``code``, ``type``, ``message``, ``file``, ``trial``, ``field``)),
         ``failed_trials`` (id and reason of every trial that failed at ingest).
 
     Raises
     ------
     ConfigError
         On an unknown stage name.
+    InputError
+        If the session folder, its session.toml or manifest.csv is missing or invalid
+        (checked before any stage runs).
     Exception
         Whatever a stage raises that is neither a
         :class:`~pipeline.errors.PipelineError` nor an OSError (a bug; the stages that
@@ -334,6 +403,8 @@ def run(session: str | Path, /, *, out: str | Path, config: cfgmod.Config | None
     """
     selected = select(from_stage=from_stage, to_stage=to_stage, only=only)
     ctx = Context(Path(session), Path(out), config or cfgmod.Config(), force)
+    # before any stage (floors alone takes half a minute): a wrong path fails at once
+    load_session(ctx.session)
     ctx.out.mkdir(parents=True, exist_ok=True)
     # leftovers of a killed earlier run (their targets are intact); live writers' are kept
     stale = arc.remove_stale_temporaries(ctx.out)
@@ -353,11 +424,9 @@ def run(session: str | Path, /, *, out: str | Path, config: cfgmod.Config | None
                 # the stages that need it are "not run"; any other exception is a bug and
                 # is raised.
                 entry = {"stage": s.name, "status": "failed",
-                         "reason": f"{type(exc).__name__}: {exc}"}
+                         "reason": f"{type(exc).__name__}: {exc}", "error": _error(exc)}
         status[s.name] = entry["status"]
-        if entry["status"] in ("ran", "current"):
-            _write_stamp(ctx, s.name, entry["status"],
-                         {k: v for k, v in entry.items() if k in ("reason",)})
+        _write_stamp(ctx, entry)
         entries.append(entry)
     return {"session": str(ctx.session), "out": str(ctx.out),
             "ok": all(e["status"] not in ("failed", "not run") for e in entries),
@@ -366,49 +435,236 @@ def run(session: str | Path, /, *, out: str | Path, config: cfgmod.Config | None
             "removed_temporaries": stale}
 
 
-def _brief(summary: Any) -> str:
-    """A few scalar facts of a stage summary for the one-line overview."""
+# =========================================================================== the summary
+def _n(v: Any, fmt: str = ".3g") -> str:
+    try:
+        return format(float(v), fmt)
+    except (TypeError, ValueError):
+        return "?"
+
+
+def _models(summary: Any, prefix: str) -> dict[str, Mapping[str, Any]]:
+    """``{model: summary}`` of a stage run once per model (``{"identify linear": ...}``)."""
     if not isinstance(summary, Mapping):
-        return ""
-    facts = []
-    for k, v in summary.items():
-        if isinstance(v, bool) or k in ("skipped",):
+        return {}
+    if "model" in summary or "baseline" in summary:
+        return {str(summary.get("model", summary.get("baseline"))): summary}
+    return {k.removeprefix(prefix).strip(): v for k, v in summary.items()
+            if isinstance(v, Mapping)}
+
+
+def key_result(stage: str, summary: Any, /) -> str:
+    """The one fact of a stage summary that the summary table shows (a short phrase)."""
+    s = summary if isinstance(summary, Mapping) else {}
+    try:
+        if stage == "ingest":
+            text = f"{s['read']} of {s['rows']} trials read"
+            return text + (f", {s['failed']} failed" if s.get("failed") else "")
+        if stage == "screen":
+            return f"{s['accepted']} of {s['total']} accepted"
+        if stage == "peaks":
+            tab = s.get("table", {})
+            means = [t["F_max_pulse"]["mean"] for t in tab.values()
+                     if isinstance(t.get("F_max_pulse"), Mapping)]
+            rng = (f"; peak (pulse fit) {_n(min(means), '.0f')}-{_n(max(means), '.0f')} N"
+                   if means else "")
+            return f"{s['n_trials']} trials, {len(tab)} tests{rng}"
+        if stage == "represent":
+            t = s.get("tests", {})
+            return f"{len(t)} tests ({', '.join(str(v.get('n')) for v in t.values())} trials)"
+        if stage == "identify":
+            return "; ".join(f"{m} rms {_n(v['rms_residual_n'])} N" for m, v in
+                             _models(s, "identify").items()) + (
+                f" (noise {_n(next(iter(_models(s, 'identify').values()))['noise_sd_n'])} N)"
+                if _models(s, "identify") else "")
+        if stage == "validate":
+            rng = s.get("ranges", {})
+            return "peak error " + ", ".join(
+                f"{m} {_n(rng[m]['abs_peak_err_pct'][0], '.1f')}-"
+                f"{_n(rng[m]['abs_peak_err_pct'][1], '.1f')} %"
+                for m in s.get("models", []) if m in rng)
+        if stage == "diagnose":
+            parts = []
+            for b, v in _models(s, "diagnose").items():
+                verdict = v["verdict"]
+                parts.append(f"gap {_n(v['gap']['value'])} -> {_n(verdict['remaining_gap'])}"
+                             f" N: {', '.join(verdict['effects']) or 'no named effect'}")
+            return "; ".join(parts)
+        if stage == "tables":
+            t = s.get("tables", {})
+            return f"{len(t)} tables" + (f" -> {s['out']}" if s.get("out") else "")
+        if stage == "floors":
+            return f"IPE up to {_n(s['ipe_max_pct'], '.1f')} % over {s['n_cases']} cases"
+        if stage == "export":
+            msgs = s.get("messages", {})
+            return f"{sum(msgs.values())} messages -> {s['out']}"
+        if stage == "report":
+            return str(s.get("index", s.get("out", "")))
+    except (KeyError, TypeError, IndexError, ValueError):
+        pass  # a summary without the expected facts: show none rather than fail the run
+    return ""
+
+
+def _message(w: Any) -> str:
+    if isinstance(w, Mapping):
+        if "message" in w:
+            return str(w["message"])
+        if "warning" in w:
+            return f"{w['trial']}: {w['warning']}" if w.get("trial") else str(w["warning"])
+    return str(w)
+
+
+def stage_warnings(stage: str, summary: Any, /) -> list[str]:
+    """What a person should know from a stage summary, one line each.
+
+    Any ``warnings`` list of the summary (or of each model's), plus: trials that failed
+    at ingest, trials excluded at screen (with the reasons), accepted trials the diagnosis
+    could not use, floors cases whose peak was not reached.
+    """
+    s = summary if isinstance(summary, Mapping) else {}
+    out: list[str] = []
+    parts = (_models(s, stage) if stage in ("identify", "diagnose") else {"": s})
+    for part in parts.values():
+        listed = part.get("warnings")
+        # a list of warnings (the report's is a count per kind of the others': not again)
+        if isinstance(listed, (list, tuple)):
+            out += [_message(w) for w in listed]
+    if stage == "ingest" and s.get("failed"):
+        out.append(f"{s['failed']} trial(s) failed at ingest: " + ", ".join(
+            f"{k} {v}" for k, v in (s.get("failed_by_reason") or {}).items()))
+    if stage == "screen":
+        excluded = int(s.get("rejected", 0) or 0) + int(s.get("cannot_judge", 0) or 0)
+        if excluded:
+            reasons = ", ".join(f"{k} {v}" for k, v in (s.get("reasons") or {}).items())
+            out.append(f"{excluded} of {s.get('total')} trials excluded"
+                       + (f" ({reasons})" if reasons else ""))
+    if stage == "diagnose":
+        for part in parts.values():
+            for t in part.get("excluded_trials", []) or []:
+                out.append(f"diagnosis could not use {t['trial_id']}: {t['reason']}")
+    if stage == "floors" and s.get("n_peak_not_reached"):
+        out.append(f"{s['n_peak_not_reached']} floors case(s) did not reach their peak "
+                   "inside the longest window")
+    if stage == "tables":
+        out += [f"table not written: {w}" for w in s.get("not_written", []) or []]
+    return out
+
+
+def summary_from_stamps(out: str | Path, /) -> dict[str, Any]:
+    """The run summary as the stamps in ``out/.stamps`` record it (``make run``'s ending).
+
+    Every stage of :data:`STAGES` appears: as its stamp says, as its ``.failed`` record
+    says when that is newer, or ``"not run"`` without either.
+
+    Raises
+    ------
+    ArchiveError
+        If ``out`` has no ``.stamps`` folder (nothing has run into it).
+    """
+    out = Path(out)
+    folder = out / STAMP_DIR
+    if not folder.is_dir():
+        raise ArchiveError("no stage has run into this folder (no .stamps; run `make run` "
+                           "or `pipeline run`)", file=str(out), field=STAMP_DIR)
+    entries = []
+    for name in STAGE_NAMES:
+        docs = []
+        for failed in (False, True):
+            p = _stamp_path(out, name, failed=failed)
+            if p.is_file():
+                try:
+                    doc = json.loads(p.read_text(encoding="utf-8"))
+                except (json.JSONDecodeError, UnicodeDecodeError):
+                    doc = {"status": "ran"}  # an older or foreign stamp: only its presence
+                docs.append((p.stat().st_mtime_ns, doc))
+        if not docs:
+            entries.append({"stage": name, "status": "not run", "reason": "no record"})
             continue
-        if isinstance(v, (int, float, str)) and len(str(v)) <= 40:
-            facts.append(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}")
-        if len(facts) == 4:
-            break
-    return ", ".join(facts)
+        doc = dict(max(docs, key=lambda d: d[0])[1])
+        doc["stage"] = name
+        doc.setdefault("status", "ran")
+        entries.append(doc)
+    session = ""
+    key = folder / "session-key"
+    if key.is_file():
+        session = key.read_text(encoding="utf-8").strip()
+    return {"session": session, "out": str(out),
+            "ok": all(e["status"] not in ("failed", "not run") for e in entries),
+            "complete": all(e["status"] in ("ran", "current") for e in entries),
+            "stages": entries, "failed_trials": failed_trials(out / ARCHIVE_NAME)}
 
 
 def _verdict_table(summary: Mapping[str, Any]) -> str:
     """The diagnosis verdict as ``pipeline diagnose`` prints it, indented."""
-    return "\n".join(("    " + line) if line else "" for line in
+    return "\n".join(("  " + line) if line else "" for line in
                      diagnose_report.format_verdict(summary).splitlines())
 
 
-def text(result: Mapping[str, Any]) -> str:
-    """The short human summary ``pipeline run`` prints."""
-    lines = [f"session {result['session']} -> {result['out']}"]
+def _clip(text: str, width: int) -> str:
+    return text if len(text) <= width else text[: width - 3] + "..."
+
+
+#: Widths of the summary table's columns (the key result is cut to fit).
+_RESULT_WIDTH = 64
+
+
+def table(result: Mapping[str, Any], /) -> str:
+    """The run's summary table: stage, status, time, key result, warnings count; then
+    the warnings, one line each, and ok / FAILED."""
+    rows = [("stage", "status", "time", "result", "warnings")]
     for e in result["stages"]:
-        secs = f"{e['seconds']:7.1f} s" if "seconds" in e else " " * 9
-        detail = e.get("reason") or ""
-        if not detail and "summary" in e:
-            summ = e["summary"]
-            detail = (_brief(summ) if not all(isinstance(v, Mapping) for v in summ.values())
-                      else "; ".join(f"{k}: {_brief(v)}" for k, v in summ.items()))
-        lines.append(f"  {e['stage']:<10} {e['status']:<14}{secs}  {detail}".rstrip())
-        if e["stage"] == "diagnose" and isinstance(e.get("summary"), Mapping):
-            summ = e["summary"]  # one baseline's summary, or {label: summary}
-            for one in ([summ] if "verdict" in summ else
-                        [v for v in summ.values() if isinstance(v, Mapping)]):
-                lines.append(_verdict_table(one))
-    if result["failed_trials"]:
-        lines.append(f"  {len(result['failed_trials'])} trial(s) failed at ingest:")
-        lines += [f"    {t['trial_id']}: {t['reason']}" for t in result["failed_trials"]]
+        detail = e.get("result") or ""
+        if e["status"] in ("failed", "not run"):
+            detail = e.get("reason") or detail
+        rows.append((e["stage"], e["status"],
+                     duration(e["seconds"]) if "seconds" in e else "-",
+                     _clip(detail, _RESULT_WIDTH), str(len(e.get("warnings") or []) or "")))
+    w = [max(len(r[i]) for r in rows) for i in range(4)]
+    lines = ["  ".join((r[0].ljust(w[0]), r[1].ljust(w[1]), r[2].rjust(w[2]),
+                        r[3].ljust(w[3]), r[4].rjust(8))).rstrip() for r in rows]
+    lines.insert(1, "-" * max(len(x) for x in lines))
+    warned = [(e["stage"], m) for e in result["stages"] for m in e.get("warnings") or []]
+    if warned:
+        lines.append("")
+        lines.append(f"warnings ({len(warned)}):")
+        lines += [f"  {st}: {m}" for st, m in warned]
+    failed = [e for e in result["stages"] if e["status"] == "failed"]
+    if failed:
+        lines.append("")
+        lines += [f"{e['stage']} failed: {e.get('reason', '')}" for e in failed]
+    lines.append("")
     lines.append("ok" if result["ok"] else "FAILED (see the stages above)")
     return "\n".join(lines)
 
 
+def text(result: Mapping[str, Any]) -> str:
+    """The human summary ``pipeline run`` prints: the diagnosis verdict (when it ran now),
+    the trials that failed at ingest, then the one summary table (:func:`table`)."""
+    lines = [f"session {result['session']} -> {result['out']}"]
+    for e in result["stages"]:
+        if e["stage"] == "diagnose" and isinstance(e.get("summary"), Mapping):
+            for one in _models(e["summary"], "diagnose").values():
+                lines += ["", _verdict_table(one)]
+    if result.get("failed_trials"):
+        lines.append("")
+        lines.append(f"{len(result['failed_trials'])} trial(s) failed at ingest:")
+        lines += [f"  {t['trial_id']}: {t['reason']}" for t in result["failed_trials"]]
+    lines += ["", table(result)]
+    return "\n".join(lines)
+
+
+def brief(result: Mapping[str, Any]) -> str:
+    """One line per stage (``make run``'s per-stage output; the table comes at the end)."""
+    lines = []
+    for e in result["stages"]:
+        secs = f" in {duration(e['seconds'])}" if "seconds" in e else ""
+        detail = e.get("reason") if e["status"] in ("failed", "not run") else e.get("result")
+        n = len(e.get("warnings") or [])
+        lines.append(f"{e['stage']}: {e['status']}{secs}" + (f" - {detail}" if detail else "")
+                     + (f" ({n} warning{'s' if n > 1 else ''})" if n else ""))
+    return "\n".join(lines)
+
+
 __all__ = ["STAGES", "STAGE_NAMES", "StageSpec", "run", "run_floors", "select", "spec",
-           "failed_trials", "text"]
+           "failed_trials", "text", "table", "brief", "key_result", "stage_warnings",
+           "summary_from_stamps"]

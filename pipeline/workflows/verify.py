@@ -50,8 +50,9 @@ from .. import __version__
 from .. import config as cfgmod
 from ..errors import ArchiveError, PipelineError
 from ..io import archive as arc
+from ..progress import progress
 from ..stages import (diagnose, floors, identify, ingest, peaks, represent, screen,
-                      validate)
+                      tables, validate)
 
 #: Attribute names (and JSON keys) that describe the run, not its result.
 VOLATILE = frozenset({"completed_utc", "created_utc", "seconds", "command", "scheduler",
@@ -67,14 +68,14 @@ EXACT = ("ingest", "screen", "peaks", "represent")
 RTOL, ATOL = 1e-9, 1e-12
 #: Pipeline order of the stages (a record name is a stage name or ``<stage>_<variant>``).
 ORDER = ("ingest", "screen", "peaks", "represent", "identify", "validate", "diagnose",
-         "floors")
+         "tables", "floors")
 
 
 #: The ``run`` function of each re-derivable stage (static imports).
 RUNNERS: dict[str, Any] = {"ingest": ingest.run, "screen": screen.run, "peaks": peaks.run,
                            "represent": represent.run, "identify": identify.run,
                            "validate": validate.run, "diagnose": diagnose.run,
-                           "floors": floors.run}
+                           "tables": tables.run, "floors": floors.run}
 
 #: Order of a stage's variants where one needs another (bilinear starts from linear).
 VARIANTS = ("linear", "bilinear", "rigid")
@@ -303,6 +304,9 @@ def _strip_to_raw(path: Path) -> None:
 def _call(stage: str, derived: Path, record_cfg: str, session: Path | None) -> None:
     """Re-run ``stage`` on the archive ``derived`` with the config of its record."""
     run_fn = RUNNERS[stage]
+    if stage == "tables":  # no config section; its CSVs go beside the derived archive
+        run_fn(derived, out=derived.parent / "tables", force=True)
+        return
     section, extras = _section_and_extras(stage, record_cfg)
     params = inspect.signature(run_fn).parameters
     sections = {fl.name for fl in dataclasses.fields(cfgmod.Config)}
@@ -372,7 +376,8 @@ def run(archive_path: str | Path, /, *, session: str | Path | None = None,
         else:
             shutil.copyfile(archive_path, derived)
             _strip_to_raw(derived)
-        for rec in order:
+        # one count over the records (the stages' own progress is quiet inside it)
+        for rec in progress(order, label="verify", unit="stages"):
             st = stage_of(rec)
             entry = {"record": rec, "stage": st,
                      "comparison": "exact" if st in EXACT else f"rtol {RTOL:g}, atol {ATOL:g}"}

@@ -34,7 +34,8 @@ from ...config import IdentifyConfig
 from ...errors import ModelError
 from ...parallel import INPROCESS
 from .cost import KernelCost, scalar_cost
-from .search import (Mapper, PopulationRun, RefineResult, grid_search, population_search, refine)
+from .search import (Mapper, OnProgress, PopulationRun, RefineResult, grid_search, map_progress,
+                     population_search, refine)
 from .space import ParameterSpace, at_bounds, grid_axis, space_of
 from .uncertainty import local_curvature, spread
 
@@ -282,8 +283,23 @@ def fitted_curve(model: str, si: Mapping[str, float], surface: Mapping[str, floa
 
 
 # --------------------------------------------------------------------------- the solution
+def progress_units(problem: Problem, /, *, config: IdentifyConfig, model: str) -> int:
+    """How many units of work :func:`identify_problem` reports through ``on_progress``.
+
+    Linear: one per grid chunk, one for the refinement, one per repetition. Bilinear:
+    one per restart, one per polish, one for the refinement, one per repetition.
+    """
+    c = config
+    reps = len(problem.repetitions)
+    if model == "linear":
+        n = int(np.prod([len(a) for a in linear_axes(c, coarse=False)]))
+        return -(-n // max(int(c.chunk_size), 1)) + 1 + reps
+    return 2 * int(c.bilinear_restarts) + 1 + reps
+
+
 def identify_problem(problem: Problem, /, *, config: IdentifyConfig, model: str,
-                     mapper: Mapper = INPROCESS) -> dict[str, Any]:
+                     mapper: Mapper = INPROCESS,
+                     on_progress: OnProgress | None = None) -> dict[str, Any]:
     """Run the identification of ``model`` on a problem; return the result dict.
 
     Parameters
@@ -294,6 +310,10 @@ def identify_problem(problem: Problem, /, *, config: IdentifyConfig, model: str,
     mapper : keyword-only
         Runs the units of work (a :class:`pipeline.parallel.Mapper`; default in this process);
         the result does not depend on it.
+    on_progress : callable, optional, keyword-only
+        ``on_progress(done, total)`` as the units of :func:`progress_units` finish (grid
+        chunks, restarts, polishes, the refinement, repetitions); the result does not
+        depend on it.
 
     Returns
     -------
@@ -321,10 +341,14 @@ def identify_problem(problem: Problem, /, *, config: IdentifyConfig, model: str,
                            "coupling": c.coupling, "window_s": c.window_s,
                            "n_samples": int(len(rep.sample_times)), "tare_n": rep.tare}
     cost = cost_for(rep, body=model, surface=problem.surface, config=c)
+    total = progress_units(problem, config=c, model=model)
+    done = 0
     if model == "linear":
         space = space_of(c, "linear", dummy_mass=problem.dummy_mass)
         axes = linear_axes(c, coarse=False)
-        g = grid_search(space, axes, cost, chunk=c.chunk_size, mapper=mapper)
+        g = grid_search(space, axes, cost, chunk=c.chunk_size, mapper=mapper,
+                        on_progress=on_progress, total=total)
+        done = total - 1 - len(problem.repetitions)
         out["grid"] = {"best_x": g.best_x, "best_cost": g.best_cost,
                        "n_evaluations": g.n_evaluations,
                        "seconds": _time.perf_counter() - t0,
@@ -347,11 +371,14 @@ def identify_problem(problem: Problem, /, *, config: IdentifyConfig, model: str,
         tasks = [PopulationRun(space, cost, s, c.bilinear_popsize, c.bilinear_maxiter,
                                DE_TOL, (tuple(float(v) for v in nested),) if i == 0
                                else ()) for i, s in enumerate(seeds)]
-        runs = mapper(call, tasks)
+        runs = map_progress(mapper, call, tasks, on_progress=on_progress, total=total)
+        done = len(runs)
         # Polish every restart locally too: agreement of the *refined* optima is the
         # evidence of globality (raw DE costs also reflect how far each run converged).
-        polished = mapper(call, [Polish(space, cost, tuple(map(float, r["x"])))
-                                 for r in runs])
+        polished = map_progress(mapper, call, [Polish(space, cost, tuple(map(float, r["x"])))
+                                               for r in runs],
+                                on_progress=on_progress, done=done, total=total)
+        done += len(polished)
         for r, pr in zip(runs, polished):
             r["x_raw"], r["cost_raw"] = r["x"], r["cost"]
             r["x"], r["cost"] = pr.x, pr.cost
@@ -417,6 +444,9 @@ def identify_problem(problem: Problem, /, *, config: IdentifyConfig, model: str,
     # Local (Hessian) covariance at the optimum: a second opinion on the uncertainty.
     out["local"] = local_curvature(scalar_cost(cost, space, with_offset=False), chosen.x,
                                    n_samples=len(rep.sample_times))
+    done += 1
+    if on_progress is not None:
+        on_progress(done, total)
     # Repetitions: spread and correlations.
     if problem.repetitions:
         if model == "linear":
@@ -426,7 +456,8 @@ def identify_problem(problem: Problem, /, *, config: IdentifyConfig, model: str,
             tasks = [BilinearRepetition(t, dict(problem.surface), space,
                                         tuple(float(v) for v in chosen.x), c, c.seed + 1000 + i)
                      for i, t in enumerate(problem.repetitions)]
-        reps = mapper(call, tasks)
+        reps = map_progress(mapper, call, tasks, on_progress=on_progress, done=done,
+                            total=total)
         xs = np.array([r["x"] for r in reps])
         out["repetitions"] = {"trials": [r["trial"] for r in reps], "x": xs,
                               "cost": np.array([r["cost"] for r in reps]),

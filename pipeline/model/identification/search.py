@@ -28,6 +28,52 @@ from .space import ParameterSpace
 
 Evaluator = Callable[[Mapping[str, np.ndarray]], np.ndarray]
 Mapper = Callable[[Callable[[Any], Any], Sequence[Any]], list]
+#: ``on_progress(done, total)``: told how many units of work are done (of how many).
+OnProgress = Callable[[int, int], None]
+
+
+def map_progress(mapper: Mapper, fn: Callable[[Any], Any], items: Sequence[Any], /, *,
+                 on_progress: OnProgress | None = None, done: int = 0,
+                 total: int | None = None, weight: int | Sequence[int] = 1) -> list:
+    """``mapper(fn, items)``, telling ``on_progress`` as the units finish.
+
+    Without a callback this is one mapper call. With one, the items go to the mapper in
+    batches (one at a time in this process; on a pool of ``workers`` about a tenth of the
+    items, a whole multiple of ``workers``, so that a pool waits for its slowest unit at
+    most ~10 times) and ``on_progress(done, total)`` is called after each batch: the same
+    units run, each exactly once, and come back in the same order, so the result is
+    identical.
+
+    Parameters
+    ----------
+    mapper : Mapper
+    fn : callable
+        One unit of work.
+    items : sequence
+    on_progress : callable, optional, keyword-only
+        ``on_progress(done, total)``.
+    done, total : int, keyword-only
+        Units done before these items, and in all (default ``done + weight * len(items)``).
+    weight : int or sequence of int, keyword-only
+        Units each item counts for (one number, or one per item: e.g. the parameter sets
+        in each chunk).
+    """
+    items = list(items)
+    if on_progress is None:
+        return mapper(fn, items)
+    weights = ([int(weight)] * len(items) if isinstance(weight, (int, np.integer))
+               else [int(w) for w in weight])
+    if len(weights) != len(items):
+        raise ModelError(f"{len(weights)} weights for {len(items)} items")
+    total = done + sum(weights) if total is None else total
+    workers = max(int(getattr(mapper, "workers", 1)), 1)
+    batch = 1 if workers == 1 else workers * max(1, -(-len(items) // (10 * workers)))
+    out: list = []
+    for lo in range(0, len(items), batch):
+        out.extend(mapper(fn, items[lo:lo + batch]))
+        done += sum(weights[lo:lo + batch])
+        on_progress(done, total)
+    return out
 
 
 # --------------------------------------------------------------------------- grids
@@ -85,7 +131,9 @@ class GridResult:
 
 
 def grid_search(space: ParameterSpace, axes: Sequence[np.ndarray], evaluate: Evaluator, /,
-                *, chunk: int, mapper: Mapper = INPROCESS) -> GridResult:
+                *, chunk: int, mapper: Mapper = INPROCESS,
+                on_progress: OnProgress | None = None, done: int = 0,
+                total: int | None = None) -> GridResult:
     """Evaluate every point of the grid ``axes`` (exhaustive search).
 
     Parameters
@@ -101,6 +149,9 @@ def grid_search(space: ParameterSpace, axes: Sequence[np.ndarray], evaluate: Eva
         whatever the mapper.
     mapper : Mapper, keyword-only
         How the chunks are run (default: in this process; or a distributed one).
+    on_progress, done, total : keyword-only
+        Told ``on_progress(done + chunks done, total)`` as chunks finish (one unit per
+        chunk; :func:`map_progress`); ``total`` defaults to ``done`` + the chunk count.
 
     Returns
     -------
@@ -119,7 +170,8 @@ def grid_search(space: ParameterSpace, axes: Sequence[np.ndarray], evaluate: Eva
         raise ModelError(f"{len(axes)} grid axes for {len(space.names)} parameters")
     n = int(np.prod([len(a) for a in axes]))
     tasks = [GridChunk(axes, s, e, space, evaluate) for s, e in chunk_bounds(n, chunk)]
-    parts = mapper(_run_chunk, tasks)
+    parts = map_progress(mapper, _run_chunk, tasks, on_progress=on_progress, done=done,
+                         total=total)
     cost = np.concatenate([np.asarray(p, dtype=float) for p in parts])
     if cost.shape != (n,):
         raise ModelError(f"evaluator returned {cost.shape[0]} costs for {n} sets")
@@ -257,7 +309,9 @@ def _run_population(run: PopulationRun) -> dict[str, Any]:
 def population_search(space: ParameterSpace, evaluate: Evaluator, /, *,
                       seeds: Sequence[int], popsize: int, maxiter: int,
                       tol: float, init_points: Sequence[Sequence[float]] = (),
-                      mapper: Mapper = INPROCESS) -> list[dict[str, Any]]:
+                      mapper: Mapper = INPROCESS, on_progress: OnProgress | None = None,
+                      done: int = 0, total: int | None = None,
+                      weight: int = 1) -> list[dict[str, Any]]:
     """Independent differential-evolution restarts, one per seed (global search).
 
     Each restart is a deterministic unit of work (its seed fixes every random draw), so a
@@ -277,6 +331,9 @@ def population_search(space: ParameterSpace, evaluate: Evaluator, /, *,
         Points placed into every initial population (e.g. the linear optimum extended to
         the bilinear space); the rest of the population is uniform random.
     mapper : Mapper, keyword-only
+    on_progress, done, total, weight : keyword-only
+        Told ``on_progress(done + weight * restarts done, total)`` as restarts finish
+        (:func:`map_progress`).
 
     Returns
     -------
@@ -286,6 +343,7 @@ def population_search(space: ParameterSpace, evaluate: Evaluator, /, *,
     runs = [PopulationRun(space, evaluate, int(s), int(popsize), int(maxiter), float(tol),
                           tuple(tuple(float(v) for v in p) for p in init_points))
             for s in seeds]
-    return mapper(_run_population, runs)
+    return map_progress(mapper, _run_population, runs, on_progress=on_progress, done=done,
+                        total=total, weight=weight)
 
 
