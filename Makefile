@@ -30,8 +30,9 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# Two workers on the two cores; a test file stays on one worker (its fixtures are built once).
 test: $(STAMP)
-	PIPELINE_PROGRESS=0 $(BIN)/python -m pytest -q
+	PIPELINE_PROGRESS=0 $(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 bench: $(STAMP)
 	@PIPELINE_PROGRESS=0 $(BIN)/python -m benchmarks

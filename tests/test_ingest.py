@@ -187,8 +187,9 @@ def test_cli_config_file(session, tmp_path):
         tr = arc.read_trial(f, "T02_000")
     assert np.isnan(tr.plate["COPx"][tr.plate["Fz"] < 50.0]).all()
     cfg.write_text("[ingest]\ncop_min_fz = 50.0\n")
+    # a wide terminal: the usage-error box would otherwise wrap the message mid-phrase
     res = CliRunner().invoke(app, ["ingest", str(session), "--out", str(out), "--config",
-                                   str(cfg)])
+                                   str(cfg)], env={"COLUMNS": "240"})
     assert res.exit_code == 2 and "did you mean 'cop_min_fz_n'" in res.output
 
 
