@@ -109,6 +109,7 @@ def captured(monkeypatch):
 # =========================================================================== plotting.save
 def test_save_writes_png_at_150_dpi_or_more_and_an_svg_beside_it(tmp_path):
     plt = plotting.pyplot()
+    before = set(plt.get_fignums())  # figures other tests of this worker left open
     fig, ax = plt.subplots()
     ax.plot([0, 1], [0, 1])
     ax.set_xlabel("time (ms)")
@@ -119,7 +120,7 @@ def test_save_writes_png_at_150_dpi_or_more_and_an_svg_beside_it(tmp_path):
     # text stays text in the SVG (searchable, editable)
     assert "time (ms)" in "".join(root.itertext())
     assert not list(tmp_path.glob(".tmp-*"))  # atomic: no temporaries left
-    assert plt.get_fignums() == []  # closed
+    assert set(plt.get_fignums()) == before  # closed
     fig, _ = plt.subplots()
     p2 = plotting.save(fig, tmp_path / "y.png", dpi=300)
     assert_allclose(png_dpi(p2), (300, 300), atol=0.5)

@@ -413,25 +413,31 @@ CAP = 4096 * 2 ** 20  # the worker's default memory cap, bytes
 
 
 def _fate_in_process(path: Path) -> str | None:
-    """Oracle independent of pipeline.io.isolated: read in a forked child under the same
-    memory cap and see whether it dies ('crash'), never ends ('hang'), runs out of memory
-    ('oom') or returns (None)."""
-    pid = os.fork()
-    if pid == 0:  # pragma: no cover - the child
+    """Oracle independent of pipeline.io.isolated: read in a fresh interpreter under the
+    same memory cap (a fork of this test process would inherit its address space, which
+    may already exceed the cap) and see whether it dies ('crash'), never ends ('hang'),
+    runs out of memory ('oom') or returns (None)."""
+    code = textwrap.dedent(f"""\
+        import faulthandler, os, resource
         faulthandler.disable()  # the expected crash needs no stack dump
-        resource.setrlimit(resource.RLIMIT_AS, (CAP, CAP))
-        signal.alarm(HANG_S)
+        resource.setrlimit(resource.RLIMIT_AS, ({CAP}, {CAP}))
+        from pipeline.io.readers import read_recording
         try:
-            read_recording(path, kind="c3d")
+            read_recording({str(path)!r}, kind="c3d")
         except MemoryError:
             os._exit(3)
         except BaseException:
             pass
         os._exit(0)
-    _, status = os.waitpid(pid, 0)
-    if os.WIFSIGNALED(status):
-        return "hang" if os.WTERMSIG(status) == signal.SIGALRM else "crash"
-    return "oom" if os.WEXITSTATUS(status) == 3 else None
+    """)
+    try:
+        res = subprocess.run([sys.executable, "-c", code], capture_output=True,
+                             timeout=HANG_S + 20)
+    except subprocess.TimeoutExpired:
+        return "hang"
+    if res.returncode < 0:
+        return "crash"
+    return "oom" if res.returncode == 3 else None
 
 
 @pytest.fixture(scope="module")
