@@ -191,3 +191,10 @@ def _check_against_ezc3d(name, rec, *, tol_n=1e-6, tol_mm=1e-6, rtol=2e-5):
         cop_ref = lab @ pf["center_of_pressure"][:, m] * to_mm
         assert_allclose(ts["COPx"][m] * 1e3, cop_ref[0], rtol=rtol, atol=tol_mm)
         assert_allclose(ts["COPy"][m] * 1e3, cop_ref[1], rtol=rtol, atol=tol_mm)
+
+
+@pytest.mark.parametrize("name", ["btkdata_Gait_MAC_EVaRT_2FP_type4.c3d",
+                                  "btkdata_PiG_Motion3_FF_ViconNexus_3FP.c3d",
+                                  "pycgm_Movement_trial_ViconNexus26_4FP.c3d"])
+def test_older_files_match_ezc3d_extraction(name):
+    _check_against_ezc3d(name, _read(name))
