@@ -27,7 +27,7 @@ import typer
 from typer.core import TyperGroup
 
 from . import __version__
-from .errors import ArchiveError, ConfigError, InputError, ModelError, PipelineError
+from .errors import ConfigError, InputError, PipelineError, error_fields
 
 #: Exit codes: a refused input or a failed stage, and a bad command line or config value.
 EXIT_FAILED, EXIT_USAGE = 1, 2
@@ -43,11 +43,6 @@ _ClickException = _click_class("ClickException")
 _UsageError = _click_class("UsageError")
 
 #: The error ``code`` of each error class without a code of its own.
-_CODES = ((InputError, "input_error"), (ConfigError, "config_error"),
-          (ArchiveError, "archive_error"), (ModelError, "model_error"),
-          (PipelineError, "pipeline_error"))
-
-
 def error_document(exc: BaseException, /) -> dict[str, Any]:
     """The JSON document a failing command prints on stdout with ``--json``.
 
@@ -58,31 +53,20 @@ def error_document(exc: BaseException, /) -> dict[str, Any]:
     without the location; ``file``, ``trial`` and ``field`` locate it (null when not
     known).
     """
-    err: dict[str, Any] = {"code": None, "type": type(exc).__name__,
-                           "message": str(getattr(exc, "detail", None) or exc),
-                           "file": None, "trial": None, "field": None}
-    for key in ("file", "trial", "field"):
-        if getattr(exc, key, None) is not None:
-            err[key] = str(getattr(exc, key))
-    code = getattr(exc, "code", None)
-    if isinstance(code, str) and code:
-        err["code"] = code
-    elif isinstance(exc, _UsageError):
+    err: dict[str, Any] = error_fields(exc)
+    # an error with its own code says it all; click's usage errors and OSErrors say more
+    if isinstance(exc, _UsageError) and err["code"] == "internal_error":
         err["code"] = "usage_error"
         err["message"] = exc.format_message()
         param = getattr(exc, "param", None)
         if param is not None and getattr(param, "opts", None):
             err["field"] = param.opts[0]
-    elif isinstance(exc, OSError):
-        err["code"] = "os_error"
+    elif isinstance(exc, OSError) and err["code"] == "os_error":
         err["message"] = exc.strerror or str(exc)
         if exc.errno is not None:
             err["errno"] = _errno.errorcode.get(exc.errno, str(exc.errno))
         if exc.filename is not None:
             err["file"] = str(exc.filename)
-    else:
-        err["code"] = next((c for cls, c in _CODES if isinstance(exc, cls)),
-                           "internal_error")
     return {"ok": False, "error": err}
 
 

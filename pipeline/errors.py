@@ -45,3 +45,24 @@ class ArchiveError(PipelineError):
 
 class ModelError(PipelineError):
     """Invalid model parameters (negative mass, unstable time step, ...)."""
+
+
+#: The machine-readable kind of each error class, most specific first.
+KINDS = ((InputError, "input_error"), (ConfigError, "config_error"),
+         (ArchiveError, "archive_error"), (ModelError, "model_error"),
+         (PipelineError, "pipeline_error"))
+
+
+def error_fields(exc: BaseException, /) -> dict:
+    """What a JSON error document says of ``exc``: ``code`` (the error's own code, e.g.
+    ingest's ``missing_file``, else its kind, ``os_error`` or ``internal_error``),
+    ``type``, ``message`` (without the location), ``file``, ``trial``, ``field`` (None
+    when not known)."""
+    code = getattr(exc, "code", None)
+    if not (isinstance(code, str) and code):
+        code = "os_error" if isinstance(exc, OSError) else next(
+            (c for cls, c in KINDS if isinstance(exc, cls)), "internal_error")
+    return {"code": code, "type": type(exc).__name__,
+            "message": str(getattr(exc, "detail", None) or exc),
+            **{k: (None if getattr(exc, k, None) is None else str(getattr(exc, k)))
+               for k in ("file", "trial", "field")}}

@@ -321,8 +321,8 @@ def test_tables_of_stages_not_run_are_not_written(peaked, tmp_path):
 
 
 def test_missing_stages_are_all_named_in_order(archive_copy, tmp_path):
-    with pytest.raises(ArchiveError, match=r"tables needs ingest, screen, peaks; not run: "
-                                           r"screen, peaks \(run `pipeline screen` first\)"):
+    with pytest.raises(ArchiveError, match=r"needs screen, peaks \(run `pipeline screen`, "
+                                           r"then `pipeline peaks`\)"):
         tables.run(archive_copy, out=tmp_path / "t")
     with pytest.raises(ArchiveError, match=r"tables has not run"):
         tables.summary(archive_copy)
@@ -334,7 +334,7 @@ def test_a_current_table_still_needs_its_stages(full, tmp_path):
     shutil.copyfile(path, copy)
     with arc.update(copy) as f:
         del f["stages/peaks"]
-    with pytest.raises(ArchiveError, match=r"not run: peaks \(run `pipeline peaks` first\)"):
+    with pytest.raises(ArchiveError, match=r"peaks has not run \(run `pipeline peaks` first\)"):
         tables.run(copy, out=tmp_path / "t")
 
 

@@ -269,14 +269,6 @@ def columns(name: str, /) -> tuple[str, list[tuple[str, str, str]]]:
         "columns"]["const"]]
 
 
-def _require(f: h5py.File) -> None:
-    missing = [s for s in REQUIRED if arc.stage_record(f, s) is None]
-    if missing:
-        raise ArchiveError(f"tables needs {', '.join(REQUIRED)}; not run: "
-                           f"{', '.join(missing)} (run `pipeline {missing[0]}` first)",
-                           file=str(f.filename), field=f"stages/{missing[0]}")
-
-
 def _build(f: h5py.File) -> tuple[dict[str, tuple[str, list]], list[str]]:
     view, ran = _common.ArchiveView(f), _ran(f)
     trials = _trials(f, view)
@@ -324,7 +316,8 @@ def run(archive: str | Path, /, *, out: Path, force: bool = False) -> dict[str, 
     """
     out = Path(out)
     with arc.open_read(archive) as f:
-        _require(f)
+        # peaks and the chain above it (ingest, screen): every missing one named, in order
+        _common.require_stage(f, REQUIRED[-1], file=str(archive), first=True)
         h = _input_hash(f)
         current = _common.skip_if_current(f, STAGE, config=CONFIG, input_hash=h, force=force)
         built = None if current else _build(f)

@@ -62,7 +62,7 @@ from typing import Any, Callable, Mapping
 import h5py
 
 from .. import config as cfgmod
-from ..errors import ArchiveError, ConfigError, PipelineError
+from ..errors import ArchiveError, ConfigError, PipelineError, error_fields
 from ..io import archive as arc
 from ..io.session import load_session
 from ..progress import duration
@@ -338,19 +338,6 @@ def _call_stage(ctx: Context, s: StageSpec) -> dict[str, Any]:
     return entry
 
 
-def _error(exc: Exception) -> dict[str, Any]:
-    """A failed stage's error as the CLI's JSON error document holds it."""
-    kind = {"InputError": "input_error", "ConfigError": "config_error",
-            "ArchiveError": "archive_error", "ModelError": "model_error"}
-    code = getattr(exc, "code", None) or (
-        "os_error" if isinstance(exc, OSError) else kind.get(type(exc).__name__,
-                                                             "pipeline_error"))
-    return {"code": str(code), "type": type(exc).__name__,
-            "message": str(getattr(exc, "detail", None) or exc),
-            **{k: (None if getattr(exc, k, None) is None else str(getattr(exc, k)))
-               for k in ("file", "trial", "field")}}
-
-
 def failed_trials(archive_path: str | Path, /) -> list[dict[str, str]]:
     """Trials recorded as failed at ingest, with their reasons (empty if no archive)."""
     path = Path(archive_path)
@@ -424,7 +411,7 @@ def run(session: str | Path, /, *, out: str | Path, config: cfgmod.Config | None
                 # the stages that need it are "not run"; any other exception is a bug and
                 # is raised.
                 entry = {"stage": s.name, "status": "failed",
-                         "reason": f"{type(exc).__name__}: {exc}", "error": _error(exc)}
+                         "reason": f"{type(exc).__name__}: {exc}", "error": error_fields(exc)}
         status[s.name] = entry["status"]
         _write_stamp(ctx, entry)
         entries.append(entry)
