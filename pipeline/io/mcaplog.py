@@ -331,18 +331,24 @@ def header(path: str | os.PathLike, /) -> dict[str, str]:
     InputError
         If the file is missing or not a readable MCAP file.
     """
-    try:
-        with open(path, "rb") as fh:
-            h = make_reader(fh).get_header()
-    except (OSError, *_BROKEN) as exc:
-        raise InputError(f"not a readable MCAP file: {type(exc).__name__}: {exc}",
-                         file=str(path)) from None
+    h = _with_reader(path, lambda r: r.get_header())
     return {"profile": h.profile, "library": h.library}
 
 
 #: What the mcap reader raises on a damaged or foreign file (besides OSError).
 _BROKEN = (McapError, EOFError, struct.error, ValueError, KeyError, UnicodeDecodeError,
            zlib.error, zstandard.ZstdError)
+
+
+def _with_reader(path: str | os.PathLike, use: Any, /) -> Any:
+    """``use(reader)`` on the file's MCAP reader; InputError if the file is missing or not
+    a readable MCAP file."""
+    try:
+        with open(path, "rb") as fh:
+            return use(make_reader(fh))
+    except (OSError, *_BROKEN) as exc:
+        raise InputError(f"not a readable MCAP file: {type(exc).__name__}: {exc}",
+                         file=str(path)) from None
 
 
 def read_metadata(path: str | os.PathLike, /) -> dict[str, dict[str, str]]:
@@ -362,12 +368,7 @@ def message_counts(path: str | os.PathLike, /) -> dict[str, int]:
     InputError
         If the file is missing, not a readable MCAP file, or has no summary statistics.
     """
-    try:
-        with open(path, "rb") as fh:
-            s = make_reader(fh).get_summary()
-    except (OSError, *_BROKEN) as exc:
-        raise InputError(f"not a readable MCAP file: {type(exc).__name__}: {exc}",
-                         file=str(path)) from None
+    s = _with_reader(path, lambda r: r.get_summary())
     if s is None or s.statistics is None:
         raise InputError("not a readable MCAP file: it has no summary statistics",
                          file=str(path))
