@@ -1,11 +1,12 @@
-"""Benchmark: the sim-to-real gap diagnosis of the sample session (issue: <= 2 minutes).
+"""Benchmark: the sim-to-real gap diagnosis of the sample session (issue 16: <= 10 s warm).
 
 ``run()`` copies an archive of ``sample_data/session`` that has been through ingest,
 screen, peaks and represent (made once in a temporary folder; those stages are not
 timed), then times ``pipeline.stages.diagnose.run`` against the linear baseline with the
 default configuration: 7 candidates, forward selection, figures not drawn. Reported: the
 wall time, the number of kernel simulations behind it (``n_evaluations`` summed over the
-fits) and the verdict, with the machine's core count.
+fits) and the verdict, with the machine's core count. Warm: the numba kernels are compiled
+(or loaded from the cache) by a first diagnosis, which is not timed.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+TARGET_S = 10.0
 
 
 def _prepared_archive(folder: Path) -> Path:
@@ -40,8 +42,10 @@ def run() -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="bench-diagnose-"))
     try:
         a = _prepared_archive(tmp)
-        t0 = time.perf_counter()
         cfg = cfgmod.Config()
+        diagnose.run(a, config=cfg.diagnose, identify=cfg.identify, baseline="linear",
+                     force=True)  # warm-up: compiles or loads the kernels (not timed)
+        t0 = time.perf_counter()
         s = diagnose.run(a, config=cfg.diagnose, identify=cfg.identify, baseline="linear",
                          force=True)
         wall = time.perf_counter() - t0
@@ -49,7 +53,7 @@ def run() -> dict:
         shutil.rmtree(tmp, ignore_errors=True)
     n_eval = sum(e.get("n_evaluations", 0) for r in s["rounds"] for e in r["ranking"])
     return {"benchmark": "diagnose_sample_session", "baseline": "linear",
-            "seconds": wall, "target_seconds": 120.0, "within_target": wall <= 120.0,
+            "seconds": wall, "target_seconds": TARGET_S, "within_target": wall <= TARGET_S,
             "candidate_fits": sum(e.get("status") == "fitted" for r in s["rounds"]
                                   for e in r["ranking"]),
             "rounds": len(s["rounds"]), "n_evaluations": int(n_eval),

@@ -10,7 +10,9 @@
 * the **bilinear identification** of the identify stage with its default settings
   (4 differential-evolution restarts of 20 x 7 members, <= 300 generations, each
   restart polished by Nelder-Mead, then the final refinement with and without a fitted
-  time offset and the local curvature; no repetitions); target <= 60 s.
+  time offset and the local curvature; no repetitions); target <= 60 s;
+* the two **together** (the sum of the two timed calls above, both measured): issue 16's
+  target <= 10 s.
 
 The measured curve is a synthetic drop from the generator's own integrator
 (``pipeline.synth.dynamics``: child 0.21 kg / 70 Hz / 25 %, bilinear head, 0.5 m).
@@ -23,6 +25,8 @@ import os
 import time
 
 import numpy as np
+
+TARGET_BOTH_S = 10.0
 
 
 def _problem():
@@ -97,6 +101,10 @@ def run() -> dict:
         "bilinear_evaluations": int(gl["n_evaluations"]),
         "bilinear_restart_costs_n2": [round(r["cost"], 6) for r in gl["restarts"]],
         "bilinear_cost_n2": round(float(bil["cost"]), 6),
+        # issue 16: the linear grid and the bilinear search together, one number
+        "grid_plus_bilinear_seconds": round(t_grid + t_bil, 3),
+        "grid_plus_bilinear_target_seconds": TARGET_BOTH_S,
+        "grid_plus_bilinear_within_target": t_grid + t_bil <= TARGET_BOTH_S,
     }
 
 

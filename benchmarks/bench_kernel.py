@@ -172,6 +172,26 @@ def run() -> dict:
         finally:
             numba.set_num_threads(n_threads)
 
+    # the exact sampler (issue 16) on the identification cost, side by side with the kernel
+    from pipeline.model import exact
+    n_ex = N_SETS // 10
+    pe = _head(p, n_ex)
+    exact.sample_batch(_head(p, 300), sample_times=SAMPLE_T, measured=meas)   # warm-up
+    ex_rate = _rate(lambda: exact.sample_batch(pe, sample_times=SAMPLE_T, measured=meas),
+                    n_ex)
+    k_rate = _rate(lambda: kernel.simulate_batch(pe, coupling="monolithic",
+                                                 sample_times=SAMPLE_T, measured=meas), n_ex)
+    ex = exact.sample_batch(_head(p, 64), sample_times=SAMPLE_T, return_samples=True).samples
+    kr = kernel.simulate_batch(_head(p, 64), sample_times=SAMPLE_T,
+                               return_samples=True).samples
+    res["exact"] = {"what": "exact sampler (state-transition steps, located events) vs the "
+                            "monolithic kernel at dt 1e-5, RSS at the 11 sample times, same "
+                            "sets, same run",
+                    "n_sets": n_ex, "exact_sims_per_s": round(ex_rate),
+                    "kernel_with_rss_sims_per_s": round(k_rate),
+                    "exact_over_kernel": round(ex_rate / k_rate, 3),
+                    "kernel_max_abs_diff_from_exact_N": float(np.max(np.abs(kr - ex)))}
+
     # numpy-vectorised batch (monolithic), full length, and its agreement with the kernel
     pn = _head(p, N_NUMPY)
     t0 = time.perf_counter()

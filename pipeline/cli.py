@@ -694,16 +694,32 @@ def diagnose_cmd(archive: ArchiveArg,
 @app.command("diagnose-check")
 @guarded
 def diagnose_check_cmd(
-        strengths: str = typer.Option("weak,clear", "--strengths",
-                                      help="Comma-separated generator strengths (numbers or "
-                                      "weak/clear)."),
-        seeds: int = typer.Option(3, "--seeds", help="Sessions per effect and strength."),
+        strengths: Optional[str] = typer.Option(
+            None, "--strengths", help="Comma-separated strengths of the sweep (numbers on "
+                                      "the generator's scale, or weak/clear; default "
+                                      "0.1,0.2,0.35,0.5,0.7,1)."),
+        seeds: Optional[int] = typer.Option(None, "--seeds",
+                                            help="Sessions per effect and strength (3)."),
         effects: Optional[str] = typer.Option(None, "--effects",
                                               help="Comma-separated effects (default: all)."),
         pairs: bool = typer.Option(True, "--pairs/--no-pairs", help="Also pairs of effects."),
-        null: bool = typer.Option(True, "--null/--no-null", help="Also the null case."),
-        repetitions: str = typer.Option("8,4", "--repetitions",
-                                        help="Repetitions per session: 'N_T02_T04,N_OTHER'."),
+        null: bool = typer.Option(True, "--null/--no-null", help="Also the null sessions."),
+        null_grid: Optional[int] = typer.Option(
+            None, "--null-grid", help="Null sessions of the Latin-hypercube grid (30; 0: "
+                                      "--seeds nominal null sessions)."),
+        unregistered: bool = typer.Option(
+            True, "--unregistered/--no-unregistered",
+            help="Also the generator's effects outside the registry."),
+        oracle: bool = typer.Option(True, "--oracle/--no-oracle",
+                                    help="Compute the oracle's likelihood-ratio statistics."),
+        quick: bool = typer.Option(False, "--quick",
+                                   help="Smoke run: 2 strengths, 1 seed, 3 null sessions, "
+                                        "small searches (not the proof)."),
+        repetitions: Optional[str] = typer.Option(
+            None, "--repetitions", help="Repetitions per session: 'N_T02_T04,N_OTHER' (8,4)."),
+        docs: Optional[Path] = typer.Option(
+            None, "--docs", help="Rewrite the marked check-diagnosis block of this Markdown "
+                                 "file (docs/diagnose.md) with the tables."),
         jobs: int = typer.Option(1, "--jobs", help="Worker processes."),
         scheduler: Optional[str] = typer.Option(
             None, "--scheduler", help="Where the cases run: 'inprocess', 'processes' (the "
@@ -711,22 +727,47 @@ def diagnose_check_cmd(
                                       "LocalCluster of --jobs workers) or tcp://HOST:PORT."),
         config: ConfigOpt = None,
         as_json: JsonOpt = False) -> None:
-    """Injection-recovery proof: does the diagnosis name the effect that was switched on?"""
+    """Proof of the diagnosis: detection limits against an oracle, null grid, calibration,
+    pairs, unregistered effects."""
+    import dataclasses
+
     from . import config as cfgmod
     from .workflows import diagnose_check as dc
+    from .workflows import diagnose_tables
 
-    strs = [s.strip() for s in strengths.split(",") if s.strip()]
+    q = dc.QUICK if quick else {}
+    strs = ([s.strip() for s in strengths.split(",") if s.strip()] if strengths is not None
+            else list(q.get("strengths", dc.DEFAULT_SWEEP)))
     effs = [e.strip() for e in effects.split(",") if e.strip()] if effects else None
-
-    def tell(r: dict) -> None:
-        typer.echo(f"  {r['injected']:<38} {r['strength']:<6} seed {r['seed']:<6} -> "
-                   f"{', '.join(r['named']) or 'none':<40} "
-                   f"{'ok' if r['correct'] else 'WRONG'} ({r['seconds']:.0f} s)", err=True)
-
-    result = dc.check(strengths=strs, seeds=seeds, effects=effs,
+    cfg = cfgmod.load(config)
+    if quick:
+        cfg = dataclasses.replace(cfg, diagnose=dataclasses.replace(cfg.diagnose,
+                                                                    **q["diagnose"]))
+    if docs is not None and not docs.is_file():
+        raise ConfigError(f"docs file not found: {docs}", file=str(docs), field="--docs")
+    reps = (_parse_repetitions(repetitions) if repetitions is not None
+            else q.get("repetitions", dc.DEFAULT_REPETITIONS))
+    result = dc.check(strengths=strs, seeds=seeds if seeds is not None else
+                      q.get("seeds", dc.DEFAULT_SEEDS), effects=effs,
                       pairs=dc.DEFAULT_PAIRS if pairs else (), null=null,
-                      config=cfgmod.load(config), repetitions=_parse_repetitions(repetitions),
-                      jobs=jobs, scheduler=scheduler, progress=tell)
+                      null_grid=null_grid if null_grid is not None else
+                      q.get("null_grid", dc.DEFAULT_NULL_GRID),
+                      pair_seeds=q.get("pair_seeds"),
+                      unregistered=None if unregistered else (),
+                      unregistered_seeds=q.get("unregistered_seeds"), oracle=oracle,
+                      config=cfg, repetitions=reps, jobs=jobs, scheduler=scheduler,
+                      live=True)
+    if docs is not None:
+        given = [("--quick", quick), ("--strengths", strengths), ("--seeds", seeds),
+                 ("--effects", effects), ("--null-grid", null_grid),
+                 ("--repetitions", repetitions), ("--no-pairs", not pairs),
+                 ("--no-null", not null), ("--no-unregistered", not unregistered),
+                 ("--no-oracle", not oracle), ("--jobs", jobs if jobs != 1 else None),
+                 ("--scheduler", scheduler), ("--docs", docs)]
+        command = " ".join(["pipeline diagnose-check"] + [
+            k if v is True else f"{k} {v}" for k, v in given if v not in (None, False)])
+        diagnose_tables.write_docs(docs, result, command=command)
+        result["docs"] = str(docs)
     emit(result, as_json=as_json, text=dc.format_check)
 
 

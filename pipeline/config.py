@@ -211,6 +211,10 @@ class IdentifyConfig:
     """Population per restart = popsize x 7 parameters."""
     bilinear_maxiter: int = 300
     """Largest number of differential-evolution generations per restart."""
+    exact_cost: bool = True
+    """Evaluate eq. 7 (the fit to the data) on the exact sampler (pipeline/model/exact.py:
+    the converged solution of the monolithic model, issue 16) rather than on the kernel at
+    ``dt`` with ``coupling``; the histories, curves and validation keep ``coupling``."""
     fit_time_offset: bool = False
     """Also fit a shift of the impact instant in the local refinement (the reported
     parameters then come from that fit; the effect is reported either way)."""
@@ -288,36 +292,47 @@ class DiagnoseConfig:
     heldout_per_test: int = 8
     """Held-out trials drawn per drop height (0: all accepted ones not used to fit)."""
     dt: float = 1e-5
-    """Kernel time step in s."""
+    """Kernel time step in s (couplings 'monolithic' and 'staggered'; with 'exact' the
+    step of the break-point scales only)."""
     max_shift_s: float = 0.001
     """Largest shift of the model curve against a trial's detected impact instant when the
     gap is measured, in s (the instant is a nuisance: its detection bias depends on the
     rise of the force); 0 disables the alignment."""
-    coupling: str = "monolithic"
-    """Time stepping of the fitted models ('monolithic' keeps the staggered scheme's
-    one-step lag out of the gap)."""
+    coupling: str = "exact"
+    """How the fitted models are solved: 'exact' (pipeline/model/exact.py: state-transition
+    steps between located contact events, Hunt-Crossley contact phases by RK4 at 10 us:
+    the converged solution, no step error), or the time-stepping kernel at ``dt``:
+    'monolithic' or 'staggered' (the paper's scheme, one-step lag)."""
     z: float = 3.0
     """Significance (in noise standard deviations) of a held-out shrink and of a gap."""
     min_shrink_pct: float = 5.0
     """Smallest held-out shrink worth naming an effect for, in percent."""
-    popsize: int = 20
-    """Differential evolution population per coordinate."""
-    maxiter: int = 120
-    """Differential evolution generations per fit (at most)."""
-    max_population: int = 160
+    confidence_resamples: int = 1000
+    """Bootstrap resamples of the held-out trials (stratified by drop height, seeded by
+    ``seed``) behind each named effect's confidence: the fraction of resamples in which
+    it is still the round's best candidate and passes the stopping rule (no refit)."""
+    popsize: int = 8
+    """Differential evolution population per coordinate (issue 16: 8, was 20; with the
+    exact sampler and the nested start the sample session's verdict and gaps are the same
+    as with 20 x 120 x 2 restarts, at a tenth of the cost)."""
+    maxiter: int = 40
+    """Differential evolution generations per fit (at most; was 120)."""
+    max_population: int = 64
     """Cap of the differential evolution population (popsize x coordinates)."""
     de_tol: float = 1e-3
     """Differential evolution convergence tolerance (relative spread of the population's
     costs)."""
-    restarts: int = 2
+    restarts: int = 1
     """Independent differential-evolution runs per fit (seeds ``seed``, ``seed + 1``, ...),
-    each refined locally; the best is kept. One run can stall in a worse basin of the
-    augmented models (observed: a bilinear refit 12 % above a point it could reach)."""
-    jobs: int = 2
-    """Worker processes fitting a round's candidates in parallel (1: in this process; the
+    each refined locally; the best is kept. With the time-stepping kernel one run could
+    stall in a worse basin (a bilinear refit 12 % above a point it could reach), hence 2
+    until issue 16; every run starts from the nested previous optimum."""
+    jobs: int = 1
+    """Worker processes fitting a round's candidates in parallel (1: in this process, whose
+    kernel already uses both cores for large batches; worker start-up costs seconds; the
     result is the same, every fit is seeded)."""
-    refine_maxiter: int = 400
-    """Nelder-Mead iterations of the local refinement per fit."""
+    refine_maxiter: int = 150
+    """Nelder-Mead iterations of the local refinement per fit (was 400)."""
     candidates: list[str] = field(default_factory=list)
     """Effects tried as candidates (empty: every registered effect)."""
     effect_modules: list[str] = field(default_factory=list)

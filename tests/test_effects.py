@@ -46,7 +46,7 @@ def test_baselines_and_applicability_rules():
 
 
 @pytest.mark.parametrize("effect", ["bilinear_body", "plate_parameters", "sensor_bandwidth",
-                                    "impact_velocity"])
+                                    "impact_velocity", "tensionless_contact"])
 def test_neutral_values_reproduce_the_model_without_the_effect(effect):
     """Nested effects: at their neutral values the augmented model IS the baseline (the
     warm start of every refit), to round-off."""
@@ -84,11 +84,17 @@ def test_sensor_and_contact_parameters():
     assert fx.get("sensor_bandwidth").derived({"sensor_period_ms": 4.0}, CTX) == {
         "sensor_cutoff_hz": 250.0}
     hc = fx.ModelSpec.baseline("linear").plus("tensionless_contact")
-    q = hc.kernel_params(np.array([[0.6, 70.0, 0.25, 0.5]]), ctx=CTX, impact_velocity=V0)
+    assert [c.name for c in hc.coordinates(CTX)[3:]] == ["hc_blend", "hc_delta_ref_frac"]
+    q = hc.kernel_params(np.array([[0.6, 70.0, 0.25, 0.4, 0.5]]), ctx=CTX, impact_velocity=V0)
     assert_allclose(q["hc_delta_ref"], 0.5 * CTX.x_max, rtol=1e-12)
+    assert_allclose(q["hc_blend"], 0.4, rtol=1e-12)
+    # a blend away from the neutral 0 changes the response
+    base = _samples(fx.ModelSpec.baseline("linear"), [0.6, 70.0, 0.25])
+    assert np.max(np.abs(_samples(hc, [0.6, 70.0, 0.25, 1.0, 0.5]) - base)) > 0.02 * base.max()
     nan_ctx = fx.ModelContext(0.35, 15.0, 370.0, 0.01)
     with pytest.raises(ModelError, match="needs the reference x_max"):
-        hc.kernel_params(np.array([[0.6, 70.0, 0.25, 0.5]]), ctx=nan_ctx, impact_velocity=V0)
+        hc.kernel_params(np.array([[0.6, 70.0, 0.25, 0.4, 0.5]]), ctx=nan_ctx,
+                         impact_velocity=V0)
 
 
 def test_a_user_effect_is_one_new_module(tmp_path, monkeypatch):

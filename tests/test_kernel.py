@@ -117,6 +117,36 @@ def test_effects_equal_single_path(coupling):
              extra=dict(torso_mass=0.5, neck_stiffness=2e4, neck_damping=10.0))
 
 
+
+@pytest.mark.parametrize("coupling", ["monolithic", "staggered"])
+@pytest.mark.parametrize("surface", ["plate", "rigid"])
+def test_blended_hunt_crossley_equals_single_path(coupling, surface):
+    """The blended law c ((1 - s) + s d / d_ref), per-set blends 0, 0.3, 1 (and 0.6)."""
+    _compare("bilinear", surface, coupling, sim_kw=dict(contact="hunt_crossley"),
+             batch_kw=dict(contact="hunt_crossley"),
+             extra=dict(hc_delta_ref=np.array([0.002, 0.01, 0.001, 0.004]),
+                        hc_blend=np.array([0.0, 0.3, 1.0, 0.6])))
+
+
+@pytest.mark.parametrize("damper", ["clip", "paper"])
+@pytest.mark.parametrize("coupling", ["monolithic", "staggered"])
+@pytest.mark.parametrize("surface", ["plate", "rigid"])
+def test_hunt_crossley_at_blend_zero_is_kelvin_voigt(surface, coupling, damper):
+    """The nesting proof: hc_blend = 0 gives the Kelvin-Voigt run (fast path and general
+    kernel) to round-off, whatever hc_delta_ref."""
+    p = _params(SETS, "bilinear", surface)
+    kw = dict(body="bilinear", surface=surface, coupling=coupling, damper=damper,
+              sample_times=SAMPLE_T, measured=np.zeros(SAMPLE_T.size), return_samples=True,
+              duration=0.015)
+    hc = kernel.simulate_batch(dict(p, hc_delta_ref=np.array([0.002, 0.01, 0.001, 0.004]),
+                                    hc_blend=0.0), contact="hunt_crossley", **kw)
+    for fast in (True, False):
+        kv = kernel.simulate_batch(p, fast=fast, **kw)
+        for f in FIELDS + ("rss", "samples"):
+            np.testing.assert_allclose(getattr(hc, f), getattr(kv, f), rtol=1e-12, atol=1e-12,
+                                       err_msg=f"{f}, fast={fast}")
+
+
 def test_impact_velocity_any_value():
     sets = [dict(SETS[0], v0=v) for v in (0.0, -0.3, 0.05, 6.0)]
     for coupling in ("monolithic", "staggered"):
@@ -188,6 +218,16 @@ def test_scalars_broadcast():
      dict(surface="rigid", coupling="explicit"), ModelError, "coupling must be one of"),
     (dict(mass=0.2, stiffness=4e4, damping=1.0, impact_velocity=3.0),
      dict(surface="rigid", contact="hunt_crossley"), ModelError, r"\['hc_delta_ref'\]"),
+    (dict(mass=0.2, stiffness=4e4, damping=1.0, impact_velocity=3.0, hc_delta_ref=0.003,
+          hc_blend=[0.5, 1.2]),
+     dict(surface="rigid", contact="hunt_crossley"), ModelError,
+     r"hc_blend must be a finite number in \[0, 1\] \(the Hunt-Crossley blend s\), got 1.2 "
+     r"\(set 1\)"),
+    (dict(mass=0.2, stiffness=4e4, damping=1.0, impact_velocity=3.0, hc_delta_ref=0.003,
+          hc_blend=np.nan),
+     dict(surface="rigid", contact="hunt_crossley"), ModelError, "hc_blend must be a finite"),
+    (dict(mass=0.2, stiffness=4e4, damping=1.0, impact_velocity=3.0, hc_blend=0.5),
+     dict(surface="rigid"), ModelError, "hc_blend needs contact='hunt_crossley'"),
     (dict(mass=[0.2, 0.3], stiffness=[4e4, 4e4, 4e4], damping=1.0, impact_velocity=3.0),
      dict(surface="rigid"), ModelError, "do not broadcast"),
 ])

@@ -71,7 +71,8 @@ def proj(tmp_path):
 
 def make(proj: Path, *args: str, **vars: str) -> subprocess.CompletedProcess:
     v = {"PIPELINE": str(proj / "fakepipeline"), "STAMP": str(proj / "installed"),
-         "SESSION": "session", "OUT": "out", **vars}
+         "SESSION": "session", "OUT": "out", "KERNEL_WARM": "true",
+         "NUMBA_CACHE_DIR": str(proj / "numba-cache"), **vars}
     cmd = ["make", "--no-print-directory", *args, *(f"{k}={val}" for k, val in v.items())]
     return subprocess.run(cmd, cwd=proj, capture_output=True, text=True, timeout=60)
 

@@ -124,3 +124,33 @@ def test_text_and_case_text(study):
     t = reporting.case_text(r)
     assert t.startswith("human 60 kg, 10 Hz, zeta 0.1; floor 500 kg, 20 Hz, zeta 0.01")
     assert f"IPE {r['ipe_pct']:.2f} %" in t
+
+
+def test_report_copies_the_steps_figures_byte_for_byte_and_draws_when_they_are_stale(
+        study, tmp_path, monkeypatch):
+    import os
+    import shutil
+
+    arch = tmp_path / "floors.h5"
+    shutil.copy(study, arch)
+    drawn = reporting.write_figures(floors.read_results(arch), tmp_path / reporting.FIGURES_DIR)
+    real = reporting.write_figures
+    calls = []
+
+    def counting(results, out_dir, /):
+        calls.append(out_dir)
+        return real(results, out_dir)
+
+    monkeypatch.setattr(reporting, "write_figures", counting)
+    got = reporting.copy_or_write_figures(arch, floors.read_results(arch), tmp_path / "rep")
+    assert calls == []  # the step's figures are current: copied, not drawn
+    assert [p.rsplit("/", 1)[-1] for p in got] == reporting.figure_names()
+    for src, dst in zip(drawn, got):
+        for a, b in [(src, dst), (src[:-4] + ".svg", dst[:-4] + ".svg")]:
+            with open(a, "rb") as fa, open(b, "rb") as fb:
+                assert fa.read() == fb.read()
+    # a study written after its figures (here: one figure set back in time) is drawn again
+    old = os.stat(arch).st_mtime - 10
+    os.utime(drawn[0], (old, old))
+    reporting.copy_or_write_figures(arch, floors.read_results(arch), tmp_path / "rep2")
+    assert calls == [tmp_path / "rep2"]

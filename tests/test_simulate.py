@@ -125,6 +125,68 @@ def test_two_body_and_hunt_crossley_match_dop853():
         np.testing.assert_allclose(r.contact_duration, ref.contact_end, rtol=1e-4)
 
 
+
+def _blended_truth(s, d_ref, duration=0.015):
+    """solve_ivp (DOP853, tight tolerances) of the blended Hunt-Crossley contact of CHILD
+    on PLATE, F = k d + c ((1 - s) + s d / d_ref) d', the contact phase ending where F
+    reaches 0 (damper "clip"): (dense solution of the contact phase, its end time)."""
+    from scipy.integrate import solve_ivp
+
+    m, k, c = CHILD.mass, CHILD.stiffness, CHILD.damping
+    mf, kf, cf = PLATE.mass, PLATE.stiffness, PLATE.damping
+
+    def force(y):
+        d, dd = y[0] - y[2], y[1] - y[3]
+        return k * d + c * ((1 - s) + s * d / d_ref) * dd
+
+    def rhs(t, y):
+        f = force(y)
+        return [y[1], G - f / m, y[3], (f - kf * y[2] - cf * y[3]) / mf]
+
+    def release(t, y):
+        return force(y) if t > 1e-7 else 1.0
+    release.terminal, release.direction = True, -1
+    sol = solve_ivp(rhs, (0.0, duration), [0.0, V0, 0.0, 0.0], method="DOP853", rtol=1e-11,
+                    atol=1e-14, events=release, dense_output=True)
+    return sol.sol, float(sol.t_events[0][0])
+
+
+@pytest.mark.parametrize("s", [0.3, 1.0])
+def test_blended_hunt_crossley_matches_solve_ivp(s):
+    """The blended law c ((1 - s) + s d / d_ref) against an independent adaptive solver
+    over the whole contact phase (second-order Newmark at dt = 1e-5 s)."""
+    d_ref = 0.004
+    truth, t_end = _blended_truth(s, d_ref)
+    r = simulate(CHILD, PLATE, impact_velocity=V0, dt=1e-5, duration=0.015,
+                 contact="hunt_crossley", hc_delta_ref=d_ref, hc_blend=s)
+    np.testing.assert_allclose(r.contact_duration, t_end, rtol=2e-5)    # measured 1.7e-6
+    inside = r.t < t_end - 2e-5
+    y = truth(r.t[inside])
+    f_true = CHILD.stiffness * (y[0] - y[2]) + CHILD.damping * (
+        (1 - s) + s * (y[0] - y[2]) / d_ref) * (y[1] - y[3])
+    p_true = PLATE.stiffness * y[2] + PLATE.damping * y[3]
+    np.testing.assert_allclose(r.child_force[inside], f_true, rtol=0,
+                               atol=1e-3 * f_true.max())
+    np.testing.assert_allclose(r.plate_force[inside], p_true, rtol=0,
+                               atol=1e-3 * p_true.max())      # measured 1.9e-4
+
+
+@pytest.mark.parametrize("coupling", ["monolithic", "staggered"])
+@pytest.mark.parametrize("damper", ["clip", "paper"])
+def test_hunt_crossley_at_blend_zero_is_kelvin_voigt(coupling, damper):
+    """hc_blend = 0 nests Kelvin-Voigt: the same histories, to round-off."""
+    body = BilinearBody.from_modal(0.21, 70.0, 0.25, x_bl=0.004, v_bl=1.5, alpha_k=2.0,
+                                   alpha_c=0.5)
+    kw = dict(impact_velocity=V0, duration=0.02, coupling=coupling, damper=damper)
+    kv = simulate(body, PLATE, **kw)
+    hc = simulate(body, PLATE, contact="hunt_crossley", hc_delta_ref=0.003, hc_blend=0.0,
+                  **kw)
+    for name in ("child_force", "plate_force", "x_child", "x_surface"):
+        np.testing.assert_allclose(getattr(hc, name), getattr(kv, name), rtol=1e-12,
+                                   atol=1e-12 * np.abs(getattr(kv, name)).max(), err_msg=name)
+    assert hc.contact_duration == pytest.approx(kv.contact_duration, rel=1e-12)
+
+
 # ----------------------------------------------------------------------------- convergence
 DTS = np.array([4e-5, 2e-5, 1e-5, 5e-6])
 T_CHECK = np.arange(1, 38) * 4e-4          # on every grid of DTS, up to 14.8 ms
@@ -254,6 +316,9 @@ def test_zero_impact_velocity_still_makes_contact_under_gravity():
     (dict(coupling="implicit"), "coupling must be one of 'monolithic', 'staggered'"),
     (dict(damper="soft"), "damper must be one of 'clip', 'paper'"),
     (dict(contact="hunt_crossley"), "needs hc_delta_ref"),
+    (dict(contact="hunt_crossley", hc_delta_ref=0.003, hc_blend=1.5),
+     r"hc_blend must be a number in \[0, 1\] .*got 1.5"),
+    (dict(hc_blend=float("nan")), "hc_blend must be a finite number"),
     (dict(torso_mass=0.5), "needs neck_stiffness > 0"),
     (dict(sensor_cutoff_hz=60000.0), "below the Nyquist frequency"),
     (dict(duration=0.0), "duration must be a positive"),

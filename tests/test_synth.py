@@ -61,6 +61,9 @@ EFFECT_PARAMS = {
     "two_body": dict(m_t=0.12, k_n=0.12 * (2 * np.pi * 35) ** 2,
                      c_n=2 * 0.15 * 0.12 * 2 * np.pi * 35),
     "filter": dict(filt=1.0),
+    "adhesive": dict(f_pull=20.0),
+    "second_mode": dict(m_2=1.5, k_2=1.5 * (2 * np.pi * 962.0) ** 2,
+                        c_2=2 * 0.03 * 1.5 * 2 * np.pi * 962.0),
     "limb": dict(limb=1.0, m_l=0.07, k_l=0.07 * (2 * np.pi * 40) ** 2,
                  c_l=2 * 0.3 * 0.07 * 2 * np.pi * 40, z_l0=0.05, v_l0=-3.13),
 }
@@ -207,13 +210,123 @@ def test_hunt_crossley_damping_vanishes_with_compression():
     assert_allclose(dyn.contact_law(3e-3, 1.0, p), p[dyn.P["k1"]] * 3e-3 + c1, rtol=1e-12)
 
 
+F_PULL = 20.0  # N, adhesive_contact at clear strength
+
+
+def test_adhesive_contact_matches_independent_dop853_solution():
+    # The adhesive law written again from its definition (no synth code): the contact
+    # carries k d + c d' while d >= 0 and the force is above -F_PULL; it releases where the
+    # force reaches -F_PULL (a jump to 0) or d reaches 0. scipy's DOP853 with both events.
+    p = dyn.default_params(f_pull=F_PULL)
+    m, k, c = p[dyn.P["m_h"]], p[dyn.P["k1"]], p[dyn.P["c1"]]
+    mf, kf, cf = p[dyn.P["m_f"]], p[dyn.P["k_f"]], p[dyn.P["c_f"]]
+    g, v0 = p[dyn.P["g"]], p[dyn.P["v0"]]
+
+    def rhs_contact(t, y):  # y = [z_h, v_h, u, du]
+        fc = k * (-y[2] - y[0]) + c * (-y[3] - y[1])
+        return [y[1], -g + fc / m, y[3], (fc - kf * y[2] - cf * y[3]) / mf]
+
+    def rhs_free(t, y):
+        return [y[1], -g, y[3], (-kf * y[2] - cf * y[3]) / mf]
+
+    def pull_off(t, y):
+        return k * (-y[2] - y[0]) + c * (-y[3] - y[1]) + F_PULL
+
+    def gap(t, y):
+        return (-y[2] - y[0]) if t > 1e-7 else 1.0
+
+    for ev in (pull_off, gap):
+        ev.terminal, ev.direction = True, -1
+    t_s = np.arange(1, 31) / FS
+    s1 = solve_ivp(rhs_contact, (0, 0.03), [0.0, -v0, 0.0, 0.0], method="DOP853",
+                   rtol=1e-12, atol=1e-15, events=(pull_off, gap), dense_output=True)
+    assert s1.t_events[0].size == 1 and s1.t_events[1].size == 0  # released by pull-off
+    t_rel = s1.t_events[0][0]
+    s2 = solve_ivp(rhs_free, (t_rel, 0.03), s1.y_events[0][0], method="DOP853", rtol=1e-12,
+                   atol=1e-15, dense_output=True)
+    ref = np.array([kf * y[2] + cf * y[3] for y in
+                    (s1.sol(t) if t < t_rel else s2.sol(t) for t in t_s)])
+    out, peaks = dyn.run(p, t0=0.0, t_first=t_s[0], n_samples=t_s.size, fs=FS)
+    assert_allclose(out[:, 2], ref, atol=1e-6)  # N, on forces of a few hundred N
+    assert_allclose(peaks[dyn.PEAK_NAMES.index("t_separation")], t_rel, atol=1.5e-6)
+
+
+def test_adhesive_contact_pulls_on_the_plate_and_lasts_longer():
+    # Rigid ground: the plate force is the contact force, so tension shows directly.
+    fs = 1e6  # sample at every microsecond step (n_fine = 1)
+    runs = {}
+    for fp in (0.0, F_PULL):
+        p = dyn.default_params(rigid=1.0, f_pull=fp)
+        out, pk = dyn.run(p, t0=0.0, t_first=0.0, n_samples=9000, fs=fs)
+        runs[fp] = (p, dict(zip(dyn.OUT_NAMES, out.T)), dict(zip(dyn.PEAK_NAMES, pk)))
+    _, o0, pk0 = runs[0.0]
+    p, o1, pk1 = runs[F_PULL]
+    assert o0["F_p"].min() == 0.0                        # no adhesion: never tensile
+    assert -F_PULL <= o1["F_p"].min() < -0.99 * F_PULL   # tension up to the pull-off force
+    after = np.arange(o1["F_p"].size) / fs > pk1["t_separation"]
+    assert np.all(o1["F_p"][after] == 0.0)               # released at the pull-off
+    assert pk1["t_separation"] > pk0["t_separation"] + 2e-4   # contact lasts longer
+    # impulse balance on the head: m (v(t) - v(0)) = integral of (F_c - m g) dt
+    m, g = p[dyn.P["m_h"]], p[dyn.P["g"]]
+    t = np.arange(o1["F_c"].size) / fs
+    impulse = np.trapezoid(o1["F_c"], t) - m * g * t[-1]
+    assert_allclose(m * (o1["v_h"][-1] - o1["v_h"][0]), impulse, rtol=1e-5)  # 9e-7
+    # the tension slows the rebound: less upward velocity than without adhesion
+    assert o1["v_h"][-1] < o0["v_h"][-1] - 0.01
+
+
+def test_second_plate_mode_matches_independent_dop853_and_conserves_energy():
+    # Head on a two-mass top plate written again from the equations (no synth code):
+    # m2 under the head (at u + w) joined by k2, c2 to the rest (m_f - m2, at u) on the
+    # sensors; sensor force k_f u + c_f du. DOP853 with the release event.
+    p = dyn.default_params(**EFFECT_PARAMS["second_mode"])
+    m, k, c = p[dyn.P["m_h"]], p[dyn.P["k1"]], p[dyn.P["c1"]]
+    mf, kf, cf = p[dyn.P["m_f"]], p[dyn.P["k_f"]], p[dyn.P["c_f"]]
+    m2, k2, c2 = p[dyn.P["m_2"]], p[dyn.P["k_2"]], p[dyn.P["c_2"]]
+    g, v0 = p[dyn.P["g"]], p[dyn.P["v0"]]
+
+    def rhs(on):
+        def f(t, y):  # y = [z_h, v_h, u, du, x2, v2] with x2 = u + w
+            fc = k * (-y[4] - y[0]) + c * (-y[5] - y[1]) if on else 0.0
+            f2 = k2 * (y[4] - y[2]) + c2 * (y[5] - y[3])
+            return [y[1], -g + fc / m, y[3], (f2 - kf * y[2] - cf * y[3]) / (mf - m2),
+                    y[5], (fc - f2) / m2]
+        return f
+
+    def release(t, y):
+        return k * (-y[4] - y[0]) + c * (-y[5] - y[1])
+    release.terminal, release.direction = True, -1
+    t_s = np.arange(1, 31) / FS
+    s1 = solve_ivp(rhs(True), (0, 0.03), [0.0, -v0, 0, 0, 0, 0], method="DOP853",
+                   rtol=1e-12, atol=1e-15, events=release, dense_output=True)
+    t_rel = s1.t_events[0][0]
+    s2 = solve_ivp(rhs(False), (t_rel, 0.03), s1.y_events[0][0], method="DOP853",
+                   rtol=1e-12, atol=1e-15, dense_output=True)
+    ref = np.array([kf * y[2] + cf * y[3] for y in
+                    (s1.sol(t) if t < t_rel else s2.sol(t) for t in t_s)])
+    out, peaks = dyn.run(p, t0=0.0, t_first=t_s[0], n_samples=t_s.size, fs=FS)
+    assert_allclose(out[:, 2], ref, atol=1e-6)
+    assert_allclose(peaks[dyn.PEAK_NAMES.index("t_separation")], t_rel, atol=1.5e-6)
+    # the second mode changes the signal (it is not a no-op)
+    out1, _ = dyn.run(dyn.default_params(), t0=0.0, t_first=t_s[0], n_samples=t_s.size, fs=FS)
+    assert np.abs(out[:, 2] - out1[:, 2]).max() > 10.0
+    # undamped: the energy (with the mode's kinetic and spring terms) is conserved
+    pu = dyn.default_params(c1=0.0, c_f=0.0, m_2=m2, k_2=k2, c_2=0.0)
+    out, _ = dyn.run(pu, t0=0.0, t_first=0.0, n_samples=60, fs=FS)
+    e = dyn.energy(out, pu)
+    assert np.ptp(out[:, dyn.OUT_NAMES.index("w")]) > 1e-6
+    assert_allclose(e, e[0], rtol=1e-8)
+
+
 def test_run_rejects_bad_parameters():
     from pipeline.errors import ModelError
 
-    with pytest.raises(ModelError, match="parameter vector must have 29 entries"):
+    with pytest.raises(ModelError, match="parameter vector must have 33 entries"):
         dyn.run(np.zeros(3), t0=0.0, t_first=0.0, n_samples=2, fs=FS)
     with pytest.raises(ModelError, match=r"non-finite \['k1'\]"):
         dyn.run(dyn.default_params(k1=np.inf), t0=0.0, t_first=0.0, n_samples=2, fs=FS)
+    with pytest.raises(ModelError, match=r"needs 0 < m_2 < m_f and k_2 > 0, got m_2 = 16.0"):
+        dyn.run(dyn.default_params(m_2=16.0, k_2=1e6), t0=0.0, t_first=0.0, n_samples=2, fs=FS)
     with pytest.raises(TypeError, match="unknown parameter 'stiffness'"):
         dyn.default_params(stiffness=1.0)
 
@@ -459,6 +572,38 @@ def test_effects_change_the_physics_as_documented(tmp_path):
     _, pp = _one(tmp_path, "pp", {"plate_parameters": {"natural_frequency_hz": 300.0}})
     assert pp["plate_in_situ"]["natural_frequency_hz"] == pytest.approx(300.0)
     assert pp["plate_in_situ"]["top_mass_kg"] == pytest.approx(17.25)  # strength-1 default
+
+
+def test_adhesive_contact_off_is_the_unmodified_generator_and_clear_leaves_a_gap(tmp_path):
+    base_dir, base = _one(tmp_path, "base", {})
+    off_dir, _ = _one(tmp_path, "off", {"adhesive_contact": 0})
+    assert _digest(off_dir) == _digest(base_dir)           # strength 0: the same bytes
+    _, ad = _one(tmp_path, "ad", {"adhesive_contact": "clear"})
+    assert ad["effects_on"] == ["adhesive_contact"]
+    for a, b in zip(base["trials"], ad["trials"]):
+        assert b["body"]["pull_off_force_n"] == F_PULL
+        assert b["contact_duration_s"] > a["contact_duration_s"] + 1e-4
+        assert_allclose(b["peak_plate_force_n"], a["peak_plate_force_n"], rtol=1e-9)
+        assert b["clean_fz_start_sample"] == a["clean_fz_start_sample"]
+        gap = np.asarray(b["clean_fz_n"]) - np.asarray(a["clean_fz_n"])
+        # after the main pulse only, and several times the noise floor
+        k_pk = int(np.argmax(a["clean_fz_n"]))
+        assert np.all(np.abs(gap[:k_pk + 1]) < 1e-9)
+        assert np.sqrt(np.mean(gap[:40] ** 2)) > 5 * b["noise_sd"]["Fz1"]
+
+
+def test_plate_second_mode_off_is_the_unmodified_generator_and_clear_leaves_a_gap(tmp_path):
+    base_dir, base = _one(tmp_path, "base", {})
+    off_dir, _ = _one(tmp_path, "off", {"plate_second_mode": 0})
+    assert _digest(off_dir) == _digest(base_dir)
+    _, sm = _one(tmp_path, "sm", {"plate_second_mode": "clear"})
+    mode = sm["plate_in_situ"]["second_mode"]
+    f1, f2 = mode["coupled_frequencies_hz"]
+    assert 2.4 < f2 / f1 < 3.0 and abs(f1 / 370.0 - 1) < 0.02
+    assert_allclose(mode["mass_kg"], 0.1 * 15.0, rtol=1e-12)
+    for a, b in zip(base["trials"], sm["trials"]):
+        gap = np.asarray(b["clean_fz_n"]) - np.asarray(a["clean_fz_n"])
+        assert np.sqrt(np.mean(gap[:40] ** 2)) > 5 * b["noise_sd"]["Fz1"]
 
 
 def test_same_seed_same_trials_whatever_the_effects(tmp_path):

@@ -28,10 +28,14 @@ Procedure (see also the README section "diagnose")
 3. **Rank** every applicable registered effect: refit baseline + effect on the
    identification data, measure the gap on the *held-out* trials (other heights and
    repetitions, never the identification trial), the shrink, where it happened, AIC/BIC.
-4. **Select** forward: add the best effect if its held-out shrink is beyond what noise
-   explains (:func:`pipeline.model.residuals.noise_explains_shrink`, ``z`` sigma), at least
-   ``min_shrink_pct`` and the gap before it exceeds noise
-   (:func:`pipeline.model.residuals.gap_exceeds_noise`); re-identify and repeat.
+4. **Select** forward: add the best effect if the gap before it exceeds the calibrated
+   held-out gap floor (:func:`heldout_floor`, :class:`pipeline.model.residuals.GapFloor`:
+   what an exact baseline leaves on held-out repetitions), its held-out shrink is beyond
+   what that floor explains (:func:`pipeline.model.residuals.shrink_threshold_floor`,
+   ``z`` sigma), consistent over the held-out trials and at least ``min_shrink_pct``;
+   re-identify and repeat. Each named effect gets a bootstrap confidence
+   (:func:`selection_confidence`); a gap still above the floor at the end is stated
+   (:func:`unexplained_gap`).
 """
 
 from __future__ import annotations
@@ -112,6 +116,8 @@ class Settings:
     popsize, maxiter, refine_maxiter, seed, max_effects, max_population : int
     restarts : int
         Independent differential-evolution runs per fit (seeds ``seed + i``).
+    confidence_resamples : int
+        Bootstrap resamples of the held-out trials behind each named effect's confidence.
     de_tol : float
     g : float
         Gravitational acceleration (m/s^2), ``[identify] g``.
@@ -152,6 +158,7 @@ class Settings:
     de_tol: float
     jobs: int
     effect_modules: tuple[str, ...]
+    confidence_resamples: int
 
 
 SHIFT_STEP_S = 5e-6
@@ -189,7 +196,8 @@ def settings(config: DiagnoseConfig, identify: IdentifyConfig, /, *,
                     rate=rate, max_shift=config.max_shift_s, shift_step=SHIFT_STEP_S,
                     candidates=tuple(config.candidates),
                     max_population=config.max_population, restarts=config.restarts,
-                    de_tol=config.de_tol, jobs=config.jobs, effect_modules=tuple(config.effect_modules))
+                    de_tol=config.de_tol, jobs=config.jobs, effect_modules=tuple(config.effect_modules),
+                    confidence_resamples=config.confidence_resamples)
 
 
 # --------------------------------------------------------------------------- simulation
@@ -212,32 +220,58 @@ class Simulator:
         v = np.sqrt(2.0 * self.settings.g * np.asarray(heights, float))
         return self.spec.kernel_params(x, ctx=self.ctx, impact_velocity=v)
 
+    @property
+    def exact(self) -> bool:
+        """Whether this model runs on the exact sampler (:mod:`pipeline.model.exact`,
+        coupling 'exact'), else on the time-stepping kernel at ``dt``."""
+        return self.settings.coupling == "exact"
+
     def rss(self, x: np.ndarray, trials: Sequence[TrialData], *, stop: float,
             shift: np.ndarray | None = None) -> np.ndarray:
         """Residual sum of squares (N^2) over the samples in (0, stop] of all ``trials``,
         one value per row of ``x``; the model is evaluated at ``t + shift`` (s, one shift
         per row, 0 if None). Unstable or failed sets cost +inf.
 
-        One kernel call: every (trial, row) pair is a parameter set, recorded on the
-        step grid and interpolated linearly at the shifted instants (what the kernel's
-        own sampling does).
+        Exact sampler: one call per trial, every row sampled exactly at its shifted
+        instants. Kernel: one call for all (trial, row) pairs, recorded on the step grid
+        and interpolated linearly at the shifted instants (the kernel's own sampling).
         """
-        from . import kernel
+        from . import exact, kernel
 
         x = np.atleast_2d(x)
         nx = x.shape[0]
         tau = np.zeros(nx) if shift is None else np.broadcast_to(np.asarray(shift, float),
                                                                   (nx,))
-        h = self.settings.dt
         sel = [tr.mask(start=0.0, stop=stop, after_contact=True) for tr in trials]
+        self.n_sims += nx * len(trials)
+        if self.exact:
+            # one call for every (trial, row): rows padded to the longest trial
+            K = max(int(m.sum()) for m in sel)
+            st = np.empty((len(trials) * nx, K))
+            meas = np.zeros((len(trials) * nx, K))
+            nk = np.empty(len(trials) * nx, np.int64)
+            for j, (tr, m) in enumerate(zip(trials, sel)):
+                t = tr.t[m]
+                k = t.size
+                dt = (t[1] - t[0]) if k > 1 else 1.0 / self.settings.rate
+                row = np.concatenate([t, t[-1] + dt * np.arange(1, K - k + 1)])
+                st[j * nx:(j + 1) * nx] = row[None, :] + tau[:, None]
+                meas[j * nx:(j + 1) * nx, :k] = tr.measured[m]
+                nk[j * nx:(j + 1) * nx] = k
+            p = self._params(np.tile(x, (len(trials), 1)),
+                             np.repeat([tr.height for tr in trials], nx))
+            r = exact.sample_batch(p, sample_times=st, measured=meas, n_valid=nk,
+                                   g=self.settings.g, **self.flags)
+            tot = r.rss.reshape(len(trials), nx).sum(axis=0)
+            return np.where(np.isfinite(tot), tot, np.inf)
+        coupling, h = self.settings.coupling, self.settings.dt
         t_end = max(float(tr.t[m].max()) for tr, m in zip(trials, sel)) + float(
             np.max(np.abs(tau)))
         n = int(math.ceil(t_end / h)) + 2
         grid = np.arange(n + 1) * h
         p = self._params(np.tile(x, (len(trials), 1)),
                          np.repeat([tr.height for tr in trials], nx))
-        self.n_sims += nx * len(trials)
-        out = kernel.simulate_batch(p, coupling=self.settings.coupling, dt=h,
+        out = kernel.simulate_batch(p, coupling=coupling, dt=h,
                                     duration=float(grid[-1]) + h, sample_times=grid,
                                     return_samples=True, g=self.settings.g, **self.flags)
         S = np.asarray(out.samples, dtype=float)
@@ -255,40 +289,49 @@ class Simulator:
         return np.where(np.isfinite(tot), tot, np.inf)
 
     def predict(self, x: np.ndarray, trials: Sequence[TrialData]) -> list[np.ndarray]:
-        """Simulated plate force (N) at every ``trial.t`` of each trial (0 before contact).
+        """Simulated plate force (N) at every ``trial.t`` of each trial (0 before contact),
+        at the trial's best alignment (:func:`aligned`).
 
-        One kernel call for all trials: each trial is a parameter set (its own impact
-        velocity), sampled on the kernel's step grid; the kernel's own sampling is linear
-        interpolation between steps, so interpolating the step values is identical.
+        The model curve is sampled on a grid of :attr:`Settings.shift_step` (exact
+        sampler) or the kernel's step grid, and interpolated linearly at the shifted
+        instants (at 5 us the interpolation error is ~1e-5 of the force).
         """
-        from . import kernel
+        from . import exact, kernel
 
         if not trials:
             return []
-        h = self.settings.dt
-        # the grid covers the latest sample at the largest alignment shift
-        t_end = max(float(tr.t.max()) for tr in trials) + max(self.settings.max_shift, 0.0)
-        n = int(math.ceil(max(t_end, h) / h)) + 1
-        grid = np.arange(n + 1) * h
         x = np.atleast_2d(x)
         if x.shape[0] != 1:
             raise ModelError("predict takes one parameter vector", field="x")
+        # the grid covers the latest sample at the largest alignment shift
+        t_end = max(float(tr.t.max()) for tr in trials) + max(self.settings.max_shift, 0.0)
         p = self._params(np.repeat(x, len(trials), axis=0),
                          np.array([tr.height for tr in trials]))
         self.n_sims += len(trials)
-        out = kernel.simulate_batch(p, coupling=self.settings.coupling, dt=h,
-                                    duration=float(grid[-1]) + h, sample_times=grid,
-                                    return_samples=True, g=self.settings.g, **self.flags)
+        if self.exact:
+            h = self.settings.shift_step
+            n = int(math.ceil(max(t_end, h) / h)) + 1
+            grid = np.arange(n + 1) * h
+            curves = exact.sample_batch(p, sample_times=grid, return_samples=True,
+                                        g=self.settings.g, **self.flags).samples
+        else:
+            coupling, h = self.settings.coupling, self.settings.dt
+            n = int(math.ceil(max(t_end, h) / h)) + 1
+            grid = np.arange(n + 1) * h
+            curves = kernel.simulate_batch(p, coupling=coupling, dt=h,
+                                           duration=float(grid[-1]) + h, sample_times=grid,
+                                           return_samples=True, g=self.settings.g,
+                                           **self.flags).samples
         preds = []
         smax = self.settings.max_shift
         for j, tr in enumerate(trials):
             if smax > 0:
-                preds.append(aligned(tr, grid, out.samples[j], max_shift=smax,
+                preds.append(aligned(tr, grid, curves[j], max_shift=smax,
                                      step=self.settings.shift_step,
                                      start=-self.settings.pre,
                                      stop=self.settings.eval_window))
             else:
-                y = np.interp(tr.t, grid, out.samples[j])
+                y = np.interp(tr.t, grid, curves[j])
                 preds.append(np.where(tr.t >= 0.0, y, 0.0))
         return preds
 
@@ -345,7 +388,8 @@ def relative_scales(spec: fx.ModelSpec, x: np.ndarray, /, *, ctx: fx.ModelContex
         float(p["surface_mass"][0]), float(p["surface_stiffness"][0]),
         float(p["surface_damping"][0]))
     r = simulate(body, surface, impact_velocity=float(p["impact_velocity"][0]),
-                 dt=settings.dt, duration=settings.eval_window, coupling=settings.coupling,
+                 dt=settings.dt, duration=settings.eval_window,
+                 coupling="monolithic" if settings.coupling == "exact" else settings.coupling,
                  g=settings.g)
     on = np.asarray(r.contact, dtype=bool)
     if not on.any():
@@ -629,6 +673,26 @@ def kinematic_evidence(trials: Sequence[TrialData], /, *, g: float, z: float,
             "min_deviation": min_deviation}
 
 
+def sample_keys(trials: Sequence[TrialData], settings: Settings) -> list[np.ndarray]:
+    """Sample index ``round(t * rate)`` of every evaluation sample of each trial (the
+    repetitions of a height are matched by it, :func:`pipeline.model.residuals.gap_floor`)."""
+    return [np.rint(tr.t[m] * settings.rate).astype(np.int64)
+            for tr, m in zip(trials, eval_masks(trials, settings))]
+
+
+def heldout_floor(prob: "Problem", preds: Sequence[np.ndarray], /, *,
+                  settings: Settings) -> res.GapFloor:
+    """The calibrated held-out gap floor of the model whose held-out predictions are
+    ``preds`` (:func:`pipeline.model.residuals.gap_floor`: repetitions grouped by drop
+    height, the tare's noise as lower bound, ``len(prob.ident)`` identification
+    repetitions)."""
+    masks = eval_masks(prob.heldout, settings)
+    return res.gap_floor([(tr.measured - p)[m] for tr, p, m in zip(prob.heldout, preds, masks)],
+                         sample_keys(prob.heldout, settings),
+                         [tr.height for tr in prob.heldout], noise=prob.noise,
+                         n_ident=len(prob.ident), z=settings.z)
+
+
 def _pct_drop(before: Mapping[str, float], after: Mapping[str, float]) -> dict[str, float]:
     return {k: (100.0 * (before[k] - after.get(k, 0.0)) / before[k] if before[k] > 0
                 else 0.0) for k in before}
@@ -700,6 +764,16 @@ def _compare(prob: Problem, current: Fit, cur_preds: list[np.ndarray],
     masks = eval_masks(prob.heldout, settings)
     d2 = float(sum(np.sum((a - b)[m] ** 2) for a, b, m in zip(preds, cur_preds, masks)))
     thr = res.shrink_threshold(d2, noise=prob.noise, z=settings.z)
+    # the floor's covariance from the current and from the candidate's residuals, the
+    # smaller per trial: a model's systematic error at high frequency is not repeatable
+    # sample by sample (sub-sample instants, alignment) and inflates its own estimate
+    deltas = [(a - b)[m] for a, b, m in zip(preds, cur_preds, masks)]
+    keys = sample_keys(prob.heldout, settings)
+    floor = heldout_floor(prob, cur_preds, settings=settings)
+    v, vs = floor.variances(deltas, keys)
+    v2, vs2 = heldout_floor(prob, preds, settings=settings).variances(deltas, keys)
+    v, vs = np.minimum(v, v2), np.minimum(vs, vs2)
+    thr_floor = floor.threshold(v, vs)
     drop = cur_gap["sse"] - g["sse"]
     shrink_pct = 100.0 * (1.0 - g["rms_N"] / cur_gap["rms_N"]) if cur_gap["rms_N"] > 0 \
         else 0.0
@@ -717,7 +791,8 @@ def _compare(prob: Problem, current: Fit, cur_preds: list[np.ndarray],
         "bounds": {p.name: [p.lo, p.hi] for p in own_p},
         "gap_before": cur_gap["rms_N"], "gap_after": g["rms_N"], "shrink_pct": shrink_pct,
         "sse_reduction_N2": drop, "noise_threshold_N2": thr,
-        "beyond_noise": bool(drop > thr), "trial_t": t_stat,
+        "beyond_noise": bool(drop > thr), "floor_threshold_N2": thr_floor,
+        "beyond_floor": bool(drop > thr_floor), "trial_t": t_stat,
         "consistent": bool(t_stat > settings.z),
         "trials_improved": int(np.sum(d_j > 0)), "trials_heldout": int(d_j.size),
         "params": {k: f.values[k] for k in f.names},
@@ -728,6 +803,10 @@ def _compare(prob: Problem, current: Fit, cur_preds: list[np.ndarray],
         "shrink_by_phase_pct": _pct_drop(cur_gap["phase"], g["phase"]),
         "shrink_by_band_pct": _pct_drop(cur_gap["band"], g["band"]),
         "fit_seconds": f.seconds, "n_evaluations": f.n_evaluations,
+        # per held-out trial (held-out order): what the confidence bootstrap resamples
+        "per_trial": {"sse_after_N2": [p["sse"] for p in g["per_trial"]],
+                      "floor_var_N4": [float(x) for x in v],
+                      "scatter_var_N4": [float(x) for x in vs]},
     }
     return entry
 
@@ -909,11 +988,17 @@ def best_candidate(ranking: Sequence[Mapping[str, Any]], /) -> Mapping[str, Any]
 
 
 def selected(entry: Mapping[str, Any], gap_before: Mapping[str, Any], /, *,
-             noise: res.NoiseFloor, settings: Settings) -> tuple[bool, str]:
+             noise: res.NoiseFloor, settings: Settings,
+             floor: res.GapFloor | None = None) -> tuple[bool, str]:
     """The forward-selection rule for the best candidate of a round (and why).
 
     An effect established by direct measurement (``basis`` other than the held-out gap)
     is added whatever its gap change: the measurement, not the force fit, is its proof.
+    The others need all four rules: (1) the current gap exceeds the held-out gap
+    ``floor`` (:class:`pipeline.model.residuals.GapFloor`; without one, the white-noise
+    floor); (2) the shrink is beyond what the floor explains (``beyond_floor``; without
+    it, ``beyond_noise``); (3) it is consistent over the held-out trials; (4) it is at
+    least ``min_shrink_pct``.
     """
     if entry.get("status") != "fitted":
         return False, "no candidate could be added"
@@ -924,10 +1009,22 @@ def selected(entry: Mapping[str, Any], gap_before: Mapping[str, Any], /, *,
                   if "speed_ratio" in m else "")
         return True, (f"{entry['effect']} is established by direct measurement ({basis})"
                       f"{detail}; held-out gap change {entry['shrink_pct']:.1f} %")
-    if not res.gap_exceeds_noise(gap_before["sse"], gap_before["n"], noise=noise,
-                                 z=settings.z):
+    if floor is not None:
+        if not floor.exceeds:
+            return False, (f"the remaining gap is within the held-out gap floor "
+                           f"({floor.rms:.3g} N rms; structured excess "
+                           f"{floor.excess:.3g} <= {settings.z:g} x {floor.structured_sd:.3g}"
+                           " N^2)")
+    elif not res.gap_exceeds_noise(gap_before["sse"], gap_before["n"], noise=noise,
+                                   z=settings.z):
         return False, "the remaining gap is within the noise floor"
-    if not entry["beyond_noise"]:
+    if "beyond_floor" in entry and floor is not None:
+        if not entry["beyond_floor"]:
+            return False, (f"best candidate {entry['effect']} shrinks the held-out gap by "
+                           f"{entry['shrink_pct']:.1f} %, within what the held-out gap floor "
+                           f"explains ({entry['sse_reduction_N2']:.3g} <= "
+                           f"{entry['floor_threshold_N2']:.3g} N^2)")
+    elif not entry["beyond_noise"]:
         return False, (f"best candidate {entry['effect']} shrinks the held-out gap by "
                        f"{entry['shrink_pct']:.1f} %, within what noise explains")
     if not entry["consistent"]:
@@ -938,9 +1035,144 @@ def selected(entry: Mapping[str, Any], gap_before: Mapping[str, Any], /, *,
     if entry["shrink_pct"] < settings.min_shrink_pct:
         return False, (f"best candidate {entry['effect']} shrinks the held-out gap by "
                        f"{entry['shrink_pct']:.1f} % < {settings.min_shrink_pct:g} %")
+    thr = entry["floor_threshold_N2"] if floor is not None and "floor_threshold_N2" in entry \
+        else entry["noise_threshold_N2"]
     return True, (f"{entry['effect']} shrinks the held-out gap by {entry['shrink_pct']:.1f} %"
-                  f", beyond noise ({entry['sse_reduction_N2']:.3g} > "
-                  f"{entry['noise_threshold_N2']:.3g} N^2)")
+                  f", beyond the {'floor' if floor is not None else 'noise'} "
+                  f"({entry['sse_reduction_N2']:.3g} > {thr:.3g} N^2)")
+
+
+CONFIDENCE_METHOD = ("bootstrap over the held-out trials (stratified by drop height): fraction "
+                     "of resamples in which the effect is still the round's best candidate and "
+                     "passes the stopping rule, per-trial SSEs of the ranking, no refit")
+"""``confidence_method`` of an effect judged by the held-out gap."""
+
+KINEMATIC_CONFIDENCE_METHOD = ("normal probability that the markers' impact-speed ratio "
+                               "deviates from 1 by more than the 1 % systematic allowance")
+"""``confidence_method`` of ``impact_velocity`` established by the markers."""
+
+
+def selection_confidence(effect: str, names: Sequence[str], sse_after: np.ndarray,
+                         sse_before: np.ndarray, floor_var: np.ndarray,
+                         scatter_var: np.ndarray, groups: Sequence, /, *,
+                         shared: np.ndarray, estimation: np.ndarray, structured_sd: float,
+                         n_ident: int, z: float, min_shrink_pct: float, resamples: int,
+                         seed: int) -> float:
+    """Bootstrap confidence that ``effect`` is the round's effect: the fraction of
+    resamples of the held-out trials (with replacement, within each group, i.e. drop
+    height) in which it has the smallest held-out SSE of the candidates ``names`` and
+    passes rules 1-4 recomputed on the resample (rule 1 from the trials' shared parts
+    ``shared`` and estimation shares ``estimation`` against ``structured_sd``; rule 2
+    from the per-trial floor variances; rule 3 the t statistic of the per-trial
+    reductions; rule 4 the shrink). No refit: the candidates' per-trial SSEs are fixed.
+
+    Parameters
+    ----------
+    effect : str
+        One of ``names``.
+    names : sequence of str
+        The round's gap-judged candidates (columns of the per-trial arrays).
+    sse_after, floor_var, scatter_var : ndarray, shape (n_candidates, n_trials)
+        Per candidate and held-out trial: SSE (N^2), floor variance ``v_i`` and its
+        scatter part (N^4), :meth:`pipeline.model.residuals.GapFloor.variances`.
+    sse_before : ndarray, shape (n_trials,)
+        The current model's per-trial SSE (N^2).
+    groups : sequence, length n_trials
+    shared, estimation : ndarray, keyword-only, shape (n_trials,)
+        :attr:`pipeline.model.residuals.GapFloor.per_trial` ``shared`` and ``estimation``.
+    structured_sd : float, keyword-only
+    n_ident, z, min_shrink_pct, resamples, seed : keyword-only
+
+    Returns
+    -------
+    float in [0, 1]
+
+    Raises
+    ------
+    ModelError
+        If ``effect`` is not among ``names``, the arrays' shapes disagree, or
+        ``resamples < 1``.
+    """
+    if effect not in names:
+        raise ModelError(f"effect {effect!r} is not among the candidates {list(names)}",
+                         field="effect")
+    A = np.atleast_2d(np.asarray(sse_after, float))
+    V = np.atleast_2d(np.asarray(floor_var, float))
+    VS = np.atleast_2d(np.asarray(scatter_var, float))
+    b = np.asarray(sse_before, float)
+    nt = b.size
+    if A.shape != (len(names), nt) or V.shape != A.shape or VS.shape != A.shape \
+            or len(groups) != nt:
+        raise ModelError(f"per-trial arrays must be ({len(names)} candidates, {nt} trials), "
+                         f"got {A.shape}, {V.shape}, {VS.shape} and {len(groups)} groups",
+                         field="sse_after")
+    if resamples < 1:
+        raise ModelError(f"resamples must be >= 1, got {resamples}",
+                         field="confidence_resamples")
+    rng = np.random.default_rng(seed)
+    W = np.zeros((resamples, nt))
+    for g in sorted(set(groups)):
+        idx = np.flatnonzero(np.array([x == g for x in groups]))
+        pick = idx[rng.integers(0, idx.size, size=(resamples, idx.size))]
+        np.add.at(W, (np.repeat(np.arange(resamples), idx.size), pick.ravel()), 1.0)
+    j = list(names).index(effect)
+    tot = W @ A.T                                             # (B, n_candidates)
+    best = np.argmin(tot, axis=1) == j
+    rule1 = W @ (np.asarray(shared, float) - np.asarray(estimation, float)) \
+        > z * structured_sd
+    d = b[None, :] - A[j][None, :]
+    drop = W @ d[0]
+    thr = 2.0 * z * np.sqrt(W @ V[j] + (W @ np.sqrt(VS[j])) ** 2 / n_ident)
+    rule2 = drop > thr
+    mean = drop / nt
+    var = (W @ d[0] ** 2 - nt * mean ** 2) / max(nt - 1, 1)
+    sd = np.sqrt(np.maximum(var, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(sd > 0, mean / (sd / math.sqrt(nt)), np.where(mean > 0, np.inf, 0.0))
+    rule3 = t > z
+    before = W @ b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shrink = np.where(before > 0, 100.0 * (1.0 - np.sqrt(tot[:, j] / before)), 0.0)
+    rule4 = shrink >= min_shrink_pct
+    return float(np.mean(best & rule1 & rule2 & rule3 & rule4))
+
+
+def kinematic_confidence(measurement: Mapping[str, Any], /, *, min_deviation: float = 0.01
+                         ) -> float:
+    """Probability (normal, from the markers' mean and sem) that the impact-speed ratio
+    deviates from 1 by more than ``min_deviation`` (the marker speed's systematic
+    uncertainty): the confidence of ``impact_velocity`` established by the markers."""
+    r, sem = measurement.get("speed_ratio"), measurement.get("sem")
+    if r is None or sem is None:
+        return float("nan")
+    if sem <= 0:
+        return 1.0 if abs(r - 1.0) > min_deviation else 0.0
+
+    def phi(x: float) -> float:
+        return 0.5 * (1.0 + math.erf(x / math.sqrt(2.0)))
+
+    return float(phi((r - 1.0 - min_deviation) / sem) + phi((1.0 - min_deviation - r) / sem))
+
+
+def _confidence(best: Mapping[str, Any], ranking: Sequence[Mapping[str, Any]],
+                cur_gap: Mapping[str, Any], floor: res.GapFloor, prob: "Problem",
+                settings: Settings) -> tuple[float, str]:
+    """The confidence of a round's selected effect and its method."""
+    if best.get("basis", GAP_BASIS) != GAP_BASIS:
+        return kinematic_confidence(best.get("measurement", {})), KINEMATIC_CONFIDENCE_METHOD
+    cand = [e for e in ranking if e.get("status") == "fitted"
+            and e.get("basis", GAP_BASIS) == GAP_BASIS and "per_trial" in e]
+    pt = [e["per_trial"] for e in cand]
+    conf = selection_confidence(
+        best["effect"], [e["effect"] for e in cand],
+        np.array([p["sse_after_N2"] for p in pt]),
+        np.array([p["sse"] for p in cur_gap["per_trial"]]),
+        np.array([p["floor_var_N4"] for p in pt]), np.array([p["scatter_var_N4"] for p in pt]),
+        [tr.height for tr in prob.heldout], shared=floor.per_trial["shared"],
+        estimation=floor.per_trial["estimation"], structured_sd=floor.structured_sd,
+        n_ident=floor.n_ident, z=settings.z, min_shrink_pct=settings.min_shrink_pct,
+        resamples=settings.confidence_resamples, seed=settings.seed)
+    return conf, CONFIDENCE_METHOD
 
 
 def _select(prob: Problem, base_fit: Fit, cur_preds: list[np.ndarray],
@@ -971,10 +1203,14 @@ def _select(prob: Problem, base_fit: Fit, cur_preds: list[np.ndarray],
         if r == 0:
             first_ranking = ranking
         best = best_candidate(ranking)
-        ok, why = selected(best, gap_now, noise=prob.noise, settings=settings)
+        floor = heldout_floor(prob, cur_preds, settings=settings)
+        ok, why = selected(best, gap_now, noise=prob.noise, settings=settings, floor=floor)
+        conf = _confidence(best, ranking, gap_now, floor, prob, settings) if ok else None
         rounds.append({"round": r + 1, "model": list(current.spec.effects),
                        "gap_before": gap_now["rms_N"], "ranking": ranking,
+                       "floor": floor.summary(),
                        "selected": best["effect"] if ok else None, "reason": why,
+                       **({"confidence": conf[0]} if conf else {}),
                        **({"incumbent_improved": improved} if improved else {})})
         if not ok:
             reason = why
@@ -986,7 +1222,8 @@ def _select(prob: Problem, base_fit: Fit, cur_preds: list[np.ndarray],
                       "gap_to_noise": gap_now["rms_N"] / prob.noise.sigma
                       if prob.noise.sigma > 0 else None,
                       "shrink_pct": best["shrink_pct"], "params": best["params"],
-                      "basis": best.get("basis", GAP_BASIS)})
+                      "basis": best.get("basis", GAP_BASIS), "confidence": conf[0],
+                      "confidence_method": conf[1]})
     return current, cur_preds, gap_now, steps, rounds, first_ranking, reason
 
 
@@ -1052,6 +1289,7 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
     by_id = {tr.trial_id: p for tr, p in zip(prob.trials, all_preds)}
     cur_preds = [by_id[tr.trial_id] if tr.trial_id in by_id else
                  sim.predict(base_fit.x_model, [tr])[0] for tr in prob.heldout]
+    base_preds = list(cur_preds)
     base_gap = gap_measures(prob.heldout, cur_preds, settings=settings, bands=bands)
 
     # spawned worker processes (numba's threading layer must not be forked once started)
@@ -1064,13 +1302,27 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
     current, cur_preds, gap_now, steps, rounds, first_ranking, reason = out
     effects_sel = [s["effect"] for s in steps]
     remaining = gap_now["rms_N"]
+    base_floor = heldout_floor(prob, base_preds, settings=settings)
+    final_floor = heldout_floor(prob, cur_preds, settings=settings)
+    unexplained = unexplained_gap(prob, current, cur_preds, final_floor, effects_sel,
+                                  settings=settings)
+    message = ("no named effect explains the gap" if not effects_sel else
+               " -> ".join(effects_sel))
+    if unexplained is not None:
+        message += ("; a structured gap remains that no registered effect explains"
+                    if not effects_sel else "; these explain only part of the gap: a "
+                    "structured gap remains")
     verdict = {
-        "effects": effects_sel, "steps": steps, "remaining_gap": remaining,
+        "effects": [{"effect": s["effect"], "basis": s["basis"],
+                     "confidence": s["confidence"],
+                     "confidence_method": s["confidence_method"]} for s in steps],
+        "steps": steps, "remaining_gap": remaining,
         "remaining_gap_to_noise": remaining / prob.noise.sigma if prob.noise.sigma > 0
         else None, "noise_floor": prob.noise.sigma,
+        "floor": final_floor.summary(), "baseline_floor": base_floor.summary(),
+        "unexplained": unexplained,
         "stopped_because": reason,
-        "message": ("no named effect explains the gap" if not effects_sel else
-                    " -> ".join(effects_sel)),
+        "message": message,
         "evidence": _evidence(kin, first_ranking),
         "where": _where(located),
     }
@@ -1098,6 +1350,58 @@ def diagnose(prob: Problem, /, *, baseline: str, settings: Settings,
         "seconds": _time.perf_counter() - t0, "_final_fit": current, "_base_fit": base_fit,
         "_ctx": ctx,
     }
+
+
+def named(verdict: Mapping[str, Any], /) -> list[str]:
+    """The names of a verdict's effects, in order (``verdict["effects"]`` holds dicts with
+    ``effect``, ``basis``, ``confidence``, ``confidence_method``; older documents held the
+    names themselves)."""
+    return [e["effect"] if isinstance(e, Mapping) else str(e)
+            for e in verdict.get("effects") or []]
+
+
+def unexplained_gap(prob: Problem, model: Fit, preds: Sequence[np.ndarray],
+                    floor: res.GapFloor, effects: Sequence[str], /, *,
+                    settings: Settings) -> dict[str, Any] | None:
+    """The unexplained-gap statement of the final model, or None.
+
+    Set when the final model's held-out gap still exceeds the calibrated floor (rule 1,
+    :attr:`pipeline.model.residuals.GapFloor.exceeds`): a structured gap remains. Where
+    it lies is :func:`locate` on the final model's held-out residuals (dominant phase and
+    band) and the floor's per-height structured part (the height where the part shared
+    by the repetitions is largest); its signature is
+    :func:`pipeline.model.residuals.residual_signature`.
+    """
+    if not floor.exceeds:
+        return None
+    loc = locate(prob.heldout, preds, settings=settings,
+                 bands=model_bands(model, prob.ctx, settings), noise=prob.noise)
+    ph = max(loc["phase"], key=loc["phase"].get)
+    bd = max(loc["band"], key=loc["band"].get)
+    per_h = floor.summary()["per_height"]
+    hk = max(per_h, key=lambda k: per_h[k]["structured_rms_n"] or 0.0)
+    masks = eval_masks(prob.heldout, settings)
+    sig = res.residual_signature([(tr.measured - p)[m] for tr, p, m in
+                                  zip(prob.heldout, preds, masks)],
+                                 [tr.t[m] for tr, m in zip(prob.heldout, masks)],
+                                 [(tr.t_A, tr.t_B, tr.t_D) for tr in prob.heldout],
+                                 rate=settings.rate, sigma=prob.noise.sigma, z=settings.z)
+    gap = loc["rms_N"]
+    ratio = gap / floor.rms if floor.rms > 0 else float("inf")
+    after_d = {"negative": ", the measured force below the model after D (tension the "
+               "model lacks)", "positive": ", the measured force above the model after D",
+               "none": ""}[sig["sign_after_D"]]
+    who = ("the named effects (" + ", ".join(effects) + ") explain only part of the gap"
+           if effects else "no registered effect explains it")
+    statement = (f"a structured gap remains: {gap:.3g} N rms on the held-out trials against a "
+                 f"floor of {floor.rms:.3g} N ({ratio:.2f} x), mostly in {ph} and the {bd} "
+                 f"band, largest at {per_h[hk]['height_m']:g} m; dominant frequency "
+                 f"{sig['dominant_hz']:.0f} Hz{after_d}; {who}")
+    return {"statement": statement, "phase": ph, "phase_share": loc["phase"][ph],
+            "band": bd, "band_share": loc["band"][bd], "height_m": per_h[hk]["height_m"],
+            "gap_rms_n": gap, "floor_rms_n": floor.rms, "ratio": ratio,
+            "structured_rms_n": floor.summary()["structured_rms_n"],
+            "excess_N2": floor.excess, "sd_N2": floor.structured_sd, "signature": sig}
 
 
 _RANGES = ("mass_range_frac", "freq_range_hz", "zeta_range", "x_bl_range_frac",
@@ -1155,4 +1459,5 @@ def _where(located: Mapping[str, Any]) -> dict[str, Any]:
 
 __all__ = ["TrialData", "Settings", "settings", "SHIFT_STEP_S", "Simulator", "relative_scales", "Fit", "fit",
            "gap_measures", "locate", "Problem", "rank", "selected", "diagnose",
-           "model_bands", "eval_masks"]
+           "model_bands", "eval_masks", "sample_keys", "heldout_floor", "selection_confidence",
+           "kinematic_confidence", "unexplained_gap", "named", "CONFIDENCE_METHOD"]

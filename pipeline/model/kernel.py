@@ -97,7 +97,7 @@ PARAMS: dict[str, float | None] = {
     "surface_mass": None, "surface_stiffness": None, "surface_damping": None,
     "x_bl": math.inf, "v_bl": math.inf, "alpha_k": 1.0, "alpha_c": 1.0,
     "sensor_cutoff_hz": None, "torso_mass": None, "neck_stiffness": None,
-    "neck_damping": 0.0, "hc_delta_ref": None,
+    "neck_damping": 0.0, "hc_delta_ref": None, "hc_blend": 1.0,
 }
 
 #: Batches with fewer parameter sets than this run on one numba thread. For small batches
@@ -108,10 +108,12 @@ PARAMS: dict[str, float | None] = {
 SERIAL_BELOW = 1024
 
 # Rows of the packed per-set input array.
-(_MH, _K1, _C1, _V0, _MF, _KF, _CF, _XBL, _VBL, _AK, _AC, _FC, _MT, _KN, _CN, _HCR) = range(16)
+(_MH, _K1, _C1, _V0, _MF, _KF, _CF, _XBL, _VBL, _AK, _AC, _FC, _MT, _KN, _CN, _HCR,
+ _HCS) = range(17)
 _FIELDS = ("mass", "stiffness", "damping", "impact_velocity", "surface_mass",
            "surface_stiffness", "surface_damping", "x_bl", "v_bl", "alpha_k", "alpha_c",
-           "sensor_cutoff_hz", "torso_mass", "neck_stiffness", "neck_damping", "hc_delta_ref")
+           "sensor_cutoff_hz", "torso_mass", "neck_stiffness", "neck_damping", "hc_delta_ref",
+           "hc_blend")
 # Rows of the fast path's per-chunk constants array.
 (_C_IMH, _C_MH, _C_IMF, _C_KF, _C_CF, _C_PE, _C_IP, _C_K1, _C_K2, _C_C1, _C_C2, _C_XBL,
  _C_VBL) = range(13)
@@ -162,7 +164,7 @@ def _sel(c, a, b):
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def _run(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples, chunk):
-    """The kernel. ``par`` (16, n) packed inputs; ``flags`` int64 array:
+    """The kernel. ``par`` (17, n) packed inputs; ``flags`` int64 array:
     [rigid, monolithic, clip, hunt, two_body, sensor, early_exit, record_samples,
     have_measured]; samples processed at step s_idx[k] as s_a[k]*y_prev + s_b[k]*y."""
     n = par.shape[1]
@@ -193,7 +195,7 @@ def _run(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples, chu
         cf = np.empty(nc); mf = np.empty(nc); k1 = np.empty(nc); c1 = np.empty(nc)
         k2 = np.empty(nc); c2 = np.empty(nc); xbl = np.empty(nc); vbl = np.empty(nc)
         ihr = np.empty(nc); en = np.empty(nc); iT = np.empty(nc); Pe = np.empty(nc)
-        iP = np.empty(nc); pbound = np.empty(nc)
+        iP = np.empty(nc); pbound = np.empty(nc); hb0 = np.empty(nc); hbs = np.empty(nc)
         ih = np.empty((5, nc)); qf = np.empty((5, nc)); ihs = np.empty((5, nc))
         fb0 = np.empty(nc); fb1 = np.empty(nc); fb2 = np.empty(nc); fa1 = np.empty(nc)
         fa2 = np.empty(nc)
@@ -204,6 +206,9 @@ def _run(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples, chu
             k2[jj] = par[_AK, j] * par[_K1, j]; c2[jj] = par[_AC, j] * par[_C1, j]
             xbl[jj] = par[_XBL, j]; vbl[jj] = par[_VBL, j]
             ihr[jj] = 1.0 / par[_HCR, j] if hunt else 0.0
+            # blended Hunt-Crossley damping factor (1 - s) + s d / d_ref = hb0 + hbs d
+            hb0[jj] = 1.0 - par[_HCS, j] if hunt else 1.0
+            hbs[jj] = par[_HCS, j] * ihr[jj] if hunt else 0.0
             if two:
                 mt[jj] = par[_MT, j]; imt[jj] = 1.0 / par[_MT, j]
                 kn[jj] = par[_KN, j]; cn[jj] = par[_CN, j]
@@ -290,8 +295,8 @@ def _run(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples, chu
                 cb = abs(dd) > vbl[jj]
                 cc = _sel(cb, c2[jj], c1[jj])
                 if hunt:
-                    cs = cc * max(0.0, d + 0.5 * h * dd) * ihr[jj]
-                    fi = kk * d + cc * d * ihr[jj] * dd
+                    cs = cc * (hb0[jj] + hbs[jj] * max(0.0, d + 0.5 * h * dd))
+                    fi = kk * d + cc * (hb0[jj] + hbs[jj] * d) * dd
                 else:
                     cs = cc
                     fi = kk * d + cc * dd
@@ -320,13 +325,14 @@ def _run(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples, chu
                 fip[jj] = fi
                 dp[jj] = d
                 F0 = _sel(on, kk * d + cs * dd, 0.0)
-                if hunt:
-                    c_law = cc * ihr[jj]       # law: k d + c (d / d_ref) d_dot
-                else:
-                    c_law = cc
+                # law: k d + c ((1 - s) + s d / d_ref) d_dot = k d + c (hb0 + hbs d) d_dot
+                # (Kelvin-Voigt: hb0 = 1, hbs = 0, the factor is exactly 1)
+                c_law = cc
+                hs = hbs[jj]
+                hz = hb0[jj]
                 if i == 0:
                     # t_0: outputs at the initial state with the first step's force
-                    Fout = _sel(on, kk * d + _sel(hunt, c_law * d, c_law) * dd, 0.0)
+                    Fout = _sel(on, kk * d + c_law * (hz + hs * d) * dd, 0.0)
                     Praw = Fout if rigid else 0.0
                     Pprev[jj] = Fout
                 else:
@@ -383,7 +389,7 @@ def _run(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples, chu
                         xh1 = xht + bnm * ahn; vh1 = vht + gnm * ahn
                         xf1 = xft + bnm * afn; vf1 = vft + gnm * afn
                         d1 = xh1 - xf1
-                        F1 = kk * d1 + _sel(hunt, c_law * d1, c_law) * (vh1 - vf1)
+                        F1 = kk * d1 + c_law * (hz + hs * d1) * (vh1 - vf1)
                         contra = _sel(on, (d1 < 0.0) or (clip and F1 < 0.0),
                                       (d1 > 0.0) and ((not clip) or F1 > 0.0))
                         state = on
@@ -413,7 +419,7 @@ def _run(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples, chu
                             xh1 = xht + bnm * ahn; vh1 = vht + gnm * ahn
                             xf1 = xft + bnm * afn; vf1 = vft + gnm * afn
                             d1 = xh1 - xf1
-                            F1 = kk * d1 + _sel(hunt, c_law * d1, c_law) * (vh1 - vf1)
+                            F1 = kk * d1 + c_law * (hz + hs * d1) * (vh1 - vf1)
                         Fout = _sel(state, F1, 0.0)
                         Praw = Fout if rigid else kf[jj] * xf1 + cf[jj] * vf1
                     else:
@@ -424,7 +430,7 @@ def _run(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples, chu
                         atn = (rt + en[jj] * ahn) * iT[jj]
                         xh1 = xht + bnm * ahn; vh1 = vht + gnm * ahn
                         d1 = xh1 - xf0
-                        Fi = _sel(on, kk * d1 + _sel(hunt, c_law * d1, c_law) * (vh1 - vf0), 0.0)
+                        Fi = _sel(on, kk * d1 + c_law * (hz + hs * d1) * (vh1 - vf0), 0.0)
                         s2 = (xh1 - xf0 > 0.0) and ((not clip) or Fi > 0.0)
                         Pi = _sel(s2, Fi, 0.0)
                         af0 = (Pprev[jj] - kf[jj] * xf0 - cf[jj] * vf0) * imf[jj]
@@ -471,7 +477,7 @@ def _run(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples, chu
                 kk = _sel(abs(d) > xbl[jj], k2[jj], k1[jj])
                 cc = _sel(abs(dd) > vbl[jj], c2[jj], c1[jj])
                 if hunt:
-                    fi = kk * d + cc * d * ihr[jj] * dd
+                    fi = kk * d + cc * (hb0[jj] + hbs[jj] * d) * dd
                 else:
                     fi = kk * d + cc * dd
                 on = _sel(d > 0.0, (fi > 0.0) or (not clip), (d == 0.0) and (dd > 0.0))
@@ -918,6 +924,8 @@ def _broadcast_params(params: Mapping[str, Any], *, rigid: bool, bilinear: bool,
         extra = sorted({"x_bl", "v_bl", "alpha_k", "alpha_c"} & set(params))
         if extra:
             raise ModelError(f"parameter(s) {extra} need body='bilinear'", field="params")
+    if not hunt and "hc_blend" in params:
+        raise ModelError("parameter hc_blend needs contact='hunt_crossley'", field="hc_blend")
     arrays = []
     for name in _FIELDS:
         default = PARAMS[name]
@@ -966,6 +974,8 @@ def _check_values(par: np.ndarray, *, rigid: bool, hunt: bool, two_body: bool) -
         bad(_CN, nonneg, "a finite number >= 0 (N*s/m)", "neck_damping")
     if hunt:
         bad(_HCR, pos, "a positive finite number (m)", "hc_delta_ref")
+        bad(_HCS, lambda x: np.isfinite(x) & (x >= 0) & (x <= 1),
+            "a finite number in [0, 1] (the Hunt-Crossley blend s)", "hc_blend")
 
 
 def simulate_batch(params: Mapping[str, Any], /, *, body: str = "linear", surface: str = "plate",
@@ -984,7 +994,9 @@ def simulate_batch(params: Mapping[str, Any], /, *, body: str = "linear", surfac
         ``surface_stiffness`` (N/m), ``surface_damping`` (N*s/m) (any SDOF surface:
         plate or floor); ``body="bilinear"``: ``x_bl`` (m), ``v_bl`` (m/s), ``alpha_k``,
         ``alpha_c`` (``stiffness``/``damping`` are k1/c1); ``sensor=True``:
-        ``sensor_cutoff_hz``; ``contact="hunt_crossley"``: ``hc_delta_ref`` (m);
+        ``sensor_cutoff_hz``; ``contact="hunt_crossley"``: ``hc_delta_ref`` (m) and
+        optionally ``hc_blend`` (s in [0, 1], default 1: damping
+        ``c ((1 - s) + s delta / hc_delta_ref)``; 0 is Kelvin-Voigt);
         ``two_body=True``: ``torso_mass`` (kg), ``neck_stiffness`` (N/m),
         ``neck_damping`` (N*s/m). Unknown names raise TypeError.
     body : {"linear", "bilinear"}

@@ -255,6 +255,352 @@ def noise_explains_shrink(sse_before: float, sse_after: float, delta_norm2: floa
     return bool((sse_before - sse_after) <= shrink_threshold(delta_norm2, noise=noise, z=z))
 
 
+# --------------------------------------------------------------------------- held-out floor
+@dataclass(frozen=True)
+class GapFloor:
+    """What an exact baseline leaves on the held-out trials: the calibrated gap floor.
+
+    Built by :func:`gap_floor` from the held-out residuals ``r_i`` of one model, grouped
+    by drop height (repetitions of one drop). Within a height ``r_i = (mu - m) + e_i``:
+    a part shared by every repetition (the model's systematic error at that height, what
+    a better model can remove) and the repetition's own part ``e_i`` (sensor noise, hum,
+    quantisation, the body's repetition scatter, sampling and impact-instant alignment),
+    which no deterministic model of the height can remove. The split is the leave-one-out
+    one: ``c_i = r_i . rbar_{-i}`` (the trial's residual against the mean of the other
+    repetitions of its height, on the samples they share, matched by sample index) has
+    expectation ``|mu - m|^2``; ``sse_i - c_i`` has expectation ``E|e_i|^2``.
+
+    Attributes
+    ----------
+    sse : float
+        The floor, N^2 over ``n`` held-out samples: ``repetition_sse + estimation_sse``.
+    n : int
+        Held-out samples.
+    repetition_sse : float
+        ``sum_i (sse_i - c_i)``: the repetition floor (noise + scatter), N^2.
+    estimation_sse : float
+        ``sum_h n_h max(tr S_h - sigma^2 K_h, 0) / n_ident``: the held-out gap an exact
+        baseline fitted on ``n_ident`` repetitions still leaves through its own estimation
+        error (the fit absorbs the identification repetitions' mean scatter; bound with
+        leverage 1, the noise part not absorbed), N^2.
+    white_sse : float
+        ``sigma^2 n``: the white-noise floor, N^2.
+    structured_sse : float
+        ``sum_i c_i``: the observed shared (structured) gap, N^2.
+    structured_sd : float
+        Standard deviation of ``structured_sse`` for an exact baseline, N^2 (Gaussian
+        U-statistic ``2 n_h tr(Sigma_h^2) / (n_h - 1)`` per height, plus the estimation
+        error's, fully correlated over heights).
+    z : float
+        Significance used for :attr:`exceeds`.
+    n_ident : int
+    per_trial : dict of ndarray
+        Held-out order: ``sse`` (N^2), ``shared`` (``c_i``), ``estimation`` (N^2, the
+        trial's share of ``estimation_sse``), ``group`` (height index).
+    groups : tuple of dict
+        Per height: ``height``, ``members`` (indices), ``keys`` (shared sample indices),
+        ``dev`` (deviations from the height's mean residual, ``n_h x K_h``), ``n``,
+        ``tr_s`` and ``tr_s2`` (``tr Sigma``, ``tr Sigma^2`` estimates, N^2 and N^4).
+    noise : NoiseFloor
+    """
+
+    sse: float
+    n: int
+    repetition_sse: float
+    estimation_sse: float
+    white_sse: float
+    structured_sse: float
+    structured_sd: float
+    z: float
+    n_ident: int
+    per_trial: dict
+    groups: tuple
+    noise: NoiseFloor
+
+    @property
+    def rms(self) -> float:
+        """The floor as an rms residual, N."""
+        return float(np.sqrt(self.sse / self.n)) if self.n else float("nan")
+
+    @property
+    def excess(self) -> float:
+        """Structured gap beyond an exact baseline's estimation error, N^2."""
+        return float(self.structured_sse - self.estimation_sse)
+
+    @property
+    def exceeds(self) -> bool:
+        """Rule 1: does the gap exceed the floor (excess > ``z`` standard deviations)?"""
+        return bool(self.excess > self.z * self.structured_sd)
+
+    def variances(self, deltas: Sequence, keys: Sequence, /) -> tuple[np.ndarray, np.ndarray]:
+        """Variance of the floor's part of the SSE change per held-out trial.
+
+        A model change ``delta_i`` (after - before at trial i's samples) changes the SSE
+        by ``2 r_i . delta_i - |delta_i|^2``; the floor's part ``2 e_i . delta_i`` has
+        variance ``4 v_i`` with ``v_i = delta_i' Sigma_h delta_i``, estimated by the
+        height's residual deviations (``|D_h delta|^2 / (n_h - 1)``) and never below the
+        white noise's ``sigma^2 tau |delta_i|^2``.
+
+        Parameters
+        ----------
+        deltas, keys : sequences of ndarray
+            Per held-out trial (held-out order) the change at its evaluation samples and
+            their sample indices (``round(t * rate)``).
+
+        Returns
+        -------
+        v, v_scatter : ndarray
+            ``v_i`` and its repetition-scatter part (``v_i`` minus the white part,
+            clipped at 0), N^4.
+
+        Raises
+        ------
+        ModelError
+            If the number of trials differs from the floor's.
+        """
+        if len(deltas) != len(self.per_trial["sse"]) or len(keys) != len(deltas):
+            raise ModelError(f"{len(deltas)} changes for {len(self.per_trial['sse'])} "
+                             "held-out trials", field="deltas")
+        s2t = self.noise.sigma ** 2 * self.noise.tau
+        v = np.zeros(len(deltas))
+        vs = np.zeros(len(deltas))
+        grp = self.per_trial["group"]
+        for i, (d, k) in enumerate(zip(deltas, keys)):
+            d = np.asarray(d, float)
+            white = s2t * float(np.sum(d ** 2))
+            g = self.groups[int(grp[i])]
+            q = white
+            if g["n"] >= 2:
+                dc = d[np.isin(np.asarray(k), g["keys"])]
+                q_struct = float(np.sum((g["dev"] @ dc) ** 2)) / (g["n"] - 1)
+                wc = s2t * float(np.sum(dc ** 2))
+                vs[i] = max(q_struct - wc, 0.0)
+                q = max(q_struct + (white - wc), white)
+            v[i] = q
+        return v, vs
+
+    def threshold(self, v: np.ndarray, v_scatter: np.ndarray, /) -> float:
+        """Rule 2's threshold, N^2: ``2 z sqrt(sum v_i + (sum sqrt(v_scatter_i))^2 /
+        n_ident)`` (the repetitions' own parts, independent, plus the exact baseline's
+        estimation error, shared by every held-out trial)."""
+        return shrink_threshold_floor(v, v_scatter, n_ident=self.n_ident, z=self.z)
+
+    def summary(self) -> dict:
+        """The JSON form (``verdict.floor``): rms values in N, energies in N^2."""
+        n = max(self.n, 1)
+        per_h = {}
+        for g in self.groups:
+            m = np.asarray(g["members"], int)
+            ss = float(np.sum(self.per_trial["sse"][m]))
+            sh = float(np.sum(self.per_trial["shared"][m]))
+            nn = int(np.sum(self.per_trial["n"][m]))
+            per_h[f"{g['height']:g}"] = {
+                "height_m": float(g["height"]), "n_trials": int(g["n"]),
+                "floor_rms_n": float(np.sqrt(max(ss - sh, 0.0) / nn)) if nn else None,
+                "structured_rms_n": float(np.sqrt(max(sh, 0.0) / nn)) if nn else None}
+        return {"rms_n": self.rms, "white_rms_n": float(np.sqrt(self.white_sse / n)),
+                "repetition_rms_n": float(np.sqrt(max(self.repetition_sse, 0.0) / n)),
+                "estimation_rms_n": float(np.sqrt(max(self.estimation_sse, 0.0) / n)),
+                "structured_rms_n": float(np.sqrt(max(self.structured_sse, 0.0) / n)),
+                "method": "leave-one-out repetition floor per drop height + the exact "
+                          "baseline's estimation error (1/n_ident of the repetition scatter)",
+                "sse_N2": self.sse, "n_samples": self.n, "structured_sse_N2":
+                self.structured_sse, "estimation_sse_N2": self.estimation_sse,
+                "excess_N2": self.excess, "sd_N2": self.structured_sd, "z": self.z,
+                "n_ident": self.n_ident, "exceeds": self.exceeds, "per_height": per_h}
+
+
+def shrink_threshold_floor(v, v_scatter, /, *, n_ident: int, z: float = 3.0) -> float:
+    """The held-out SSE reduction the gap floor alone can produce, N^2.
+
+    ``2 z sqrt(sum_i v_i + (sum_i sqrt(vs_i))^2 / n_ident)``: ``v_i`` the variance of the
+    floor's part ``e_i . delta_i`` of trial i (:meth:`GapFloor.variances`), independent
+    over trials; ``vs_i`` its repetition-scatter part, of which the exact baseline's
+    estimation error carries ``1 / n_ident`` into every held-out trial alike (fully
+    correlated). With white noise only it is :func:`shrink_threshold`.
+
+    Raises
+    ------
+    ModelError
+        If ``n_ident < 1`` or a variance is negative.
+    """
+    v = np.asarray(v, float)
+    vs = np.asarray(v_scatter, float)
+    if n_ident < 1:
+        raise ModelError(f"n_ident must be >= 1, got {n_ident}", field="n_ident")
+    if np.any(v < 0) or np.any(vs < 0):
+        raise ModelError("variances must be >= 0", field="v")
+    return float(2.0 * z * np.sqrt(np.sum(v) + np.sum(np.sqrt(vs)) ** 2 / n_ident))
+
+
+def _tr_sigma2(dev: np.ndarray) -> float:
+    """Unbiased (Gaussian) estimate of tr(Sigma^2) from ``n >= 3`` centred rows, N^4."""
+    n = dev.shape[0]
+    gram = dev @ dev.T / (n - 1)
+    tr_s, tr_s2 = float(np.trace(gram)), float(np.sum(gram ** 2))
+    return max((n - 1) ** 2 / ((n - 2) * (n + 1)) * (tr_s2 - tr_s ** 2 / (n - 1)), 0.0)
+
+
+def gap_floor(residuals: Sequence, keys: Sequence, groups: Sequence, /, *,
+              noise: NoiseFloor, n_ident: int, z: float = 3.0) -> GapFloor:
+    """The calibrated held-out gap floor of one model (see :class:`GapFloor`).
+
+    Parameters
+    ----------
+    residuals : sequence of array_like
+        Per held-out trial, measured - model at its evaluation samples, N.
+    keys : sequence of array_like of int
+        Their sample indices ``round(t * rate)`` relative to the impact (repetitions of a
+        height are matched by index: the model carries each trial's own sub-sample
+        instants, so the residuals need no interpolation).
+    groups : sequence
+        Per trial its group (the drop height, m).
+    noise : NoiseFloor, keyword-only
+        The tare's noise floor: the lower bound of every variance.
+    n_ident : int, keyword-only
+        Identification repetitions the model was fitted on.
+    z : float, keyword-only
+
+    Raises
+    ------
+    ModelError
+        If the sequences differ in length, a residual and its keys differ in length, there
+        is no trial, or ``n_ident < 1``.
+    """
+    if not (len(residuals) == len(keys) == len(groups)) or not residuals:
+        raise ModelError(f"need one residual, key array and group per held-out trial, got "
+                         f"{len(residuals)}, {len(keys)}, {len(groups)}", field="residuals")
+    if n_ident < 1:
+        raise ModelError(f"n_ident must be >= 1, got {n_ident}", field="n_ident")
+    rs = [_as_1d(r, "residual") for r in residuals]
+    ks = [np.asarray(k, dtype=np.int64) for k in keys]
+    for i, (r, k) in enumerate(zip(rs, ks)):
+        if r.shape != k.shape:
+            raise ModelError(f"trial {i}: residual has {r.size} samples, keys {k.size}",
+                             field="keys")
+    s2 = noise.sigma ** 2
+    nt = len(rs)
+    sse = np.array([float(np.sum(r ** 2)) for r in rs])
+    nn = np.array([r.size for r in rs])
+    shared = np.zeros(nt)
+    est = np.zeros(nt)
+    gid = np.zeros(nt, dtype=np.int64)
+    levels = sorted(set(groups))
+    out_groups, small = [], []
+    for j, h in enumerate(levels):
+        mem = [i for i, g in enumerate(groups) if g == h]
+        gid[mem] = j
+        common = ks[mem[0]]
+        for i in mem[1:]:
+            common = np.intersect1d(common, ks[i])
+        g = {"height": h, "members": tuple(mem), "keys": common, "n": len(mem),
+             "dev": np.zeros((len(mem), common.size)), "tr_s": float("nan"),
+             "tr_s2": float("nan")}
+        if len(mem) >= 2 and common.size:
+            R = np.array([rs[i][np.isin(ks[i], common)] for i in mem])
+            tot = R.sum(axis=0)
+            n = len(mem)
+            for a, i in enumerate(mem):
+                shared[i] = float(R[a] @ ((tot - R[a]) / (n - 1)))
+            dev = R - tot / n
+            g["dev"] = dev
+            g["tr_s"] = float(np.sum(dev ** 2)) / (n - 1)
+            if n >= 3:
+                g["tr_s2"] = _tr_sigma2(dev)
+            else:
+                small.append(j)
+        out_groups.append(g)
+    # a height with two repetitions: tr(Sigma^2) per sample pooled from the others
+    white2 = s2 ** 2 * noise.tau
+    big = [g for g in out_groups if g["n"] >= 3 and g["keys"].size]
+    per_k = (sum(g["tr_s2"] for g in big) / sum(g["keys"].size for g in big)) if big else 0.0
+    var_u, sd_est = 0.0, 0.0
+    for j, g in enumerate(out_groups):
+        K = g["keys"].size
+        if g["n"] < 2 or not K:
+            continue
+        t2 = max(g["tr_s2"] if j not in small else per_k * K, white2 * K)
+        var_u += 2.0 * g["n"] * t2 / (g["n"] - 1)
+        scat = max(g["tr_s"] - s2 * K, 0.0)  # repetition scatter beyond the noise
+        t2s = max(t2 - 2.0 * s2 * noise.tau * scat - white2 * K, 0.0)
+        est[list(g["members"])] = scat / n_ident
+        sd_est += g["n"] * np.sqrt(2.0 * t2s) / n_ident
+    rep = float(np.sum(sse - shared))
+    es = float(np.sum(est))
+    return GapFloor(sse=rep + es, n=int(nn.sum()), repetition_sse=rep, estimation_sse=es,
+                    white_sse=float(s2 * nn.sum()), structured_sse=float(np.sum(shared)),
+                    structured_sd=float(np.sqrt(var_u + sd_est ** 2)), z=float(z),
+                    n_ident=int(n_ident),
+                    per_trial={"sse": sse, "shared": shared, "estimation": est,
+                               "group": gid, "n": nn},
+                    groups=tuple(out_groups), noise=noise)
+
+
+def residual_signature(residuals: Sequence, t: Sequence, events: Sequence, /, *,
+                       rate: float, sigma: float, z: float = 3.0) -> dict:
+    """The shape of a residual left unexplained: what a missing effect looks like.
+
+    Parameters
+    ----------
+    residuals, t : sequences of array_like
+        Per trial, measured - model (N) and the sample instants (s).
+    events : sequence of (t_A, t_B, t_D)
+        Per trial, the impact phases' instants (s).
+    rate : float, keyword-only
+        Sample rate, Hz (the frequency axis).
+    sigma : float, keyword-only
+        Sensor noise, N (for the statement's scale only).
+
+    Returns
+    -------
+    dict
+        ``mean_by_phase_n`` (mean residual per phase over the trials, N), ``t_by_phase``
+        (its t statistic over the trials' phase means), ``sign_after_D`` (``"negative"``:
+        the measured force is below the model after D, tension the model lacks;
+        ``"positive"``; ``"none"`` within ``z``), ``tension_after_D`` (bool),
+        ``dominant_hz`` (peak of the trials' mean periodogram, DC excluded),
+        ``ljung_box_p`` (pooled).
+
+    Raises
+    ------
+    ModelError
+        If the sequences differ in length or are empty.
+    """
+    if not residuals or not (len(residuals) == len(t) == len(events)):
+        raise ModelError("need one residual, time axis and event triple per trial",
+                         field="residuals")
+    means = {p: [] for p in PHASES}
+    lb, spec, nfft = [], None, 256
+    for r, tt, (a, b, d) in zip(residuals, t, events):
+        r = _as_1d(r, "residual")
+        lab = phase_labels(tt, t_A=a, t_B=b, t_D=d)
+        for i, p in enumerate(PHASES):
+            if np.any(lab == i):
+                means[p].append(float(np.mean(r[lab == i])))
+        if r.size >= 8:
+            lb.append(ljung_box(r))
+        nfft = max(nfft, 1 << int(np.ceil(np.log2(max(r.size, 2)))))
+    for r in residuals:
+        p = np.abs(np.fft.rfft(np.asarray(r, float) - np.mean(r), n=nfft)) ** 2
+        spec = p if spec is None else spec + p
+    f = np.fft.rfftfreq(nfft, 1.0 / rate)
+    dom = float(f[1 + int(np.argmax(spec[1:]))]) if spec is not None and spec.size > 1 \
+        else float("nan")
+    mean_by, t_by = {}, {}
+    for p, v in means.items():
+        v = np.asarray(v)
+        mean_by[p] = float(v.mean()) if v.size else None
+        sd = float(v.std(ddof=1)) if v.size > 1 else 0.0
+        t_by[p] = (float(v.mean() / (sd / np.sqrt(v.size))) if sd > 0 else
+                   (0.0 if not v.size or v.mean() == 0 else float(np.sign(v.mean()) * np.inf)))
+    ta = t_by["plate_oscillation"]
+    sign = "negative" if ta < -z else ("positive" if ta > z else "none")
+    return {"mean_by_phase_n": mean_by, "t_by_phase": t_by, "sign_after_D": sign,
+            "tension_after_D": sign == "negative", "dominant_hz": dom,
+            "ljung_box_p": combine_ljung_box(lb)["p_value"] if lb else None,
+            "noise_sigma_n": float(sigma)}
+
+
 # --------------------------------------------------------------------------- whiteness
 def ljung_box(residual, /, *, lags: int | None = None) -> dict[str, float]:
     """Ljung-Box portmanteau test of whiteness of one residual.
@@ -420,6 +766,7 @@ def information_criteria(rss: float, n: int, k: int, /) -> dict[str, float]:
 __all__ = [
     "PHASES", "phase_labels", "phase_energy", "default_bands", "band_energy", "shares",
     "NoiseFloor", "noise_floor", "gap_exceeds_noise", "shrink_threshold",
-    "noise_explains_shrink", "ljung_box", "combine_ljung_box", "iso18571", "height_trend",
+    "noise_explains_shrink", "GapFloor", "gap_floor", "shrink_threshold_floor",
+    "residual_signature", "ljung_box", "combine_ljung_box", "iso18571", "height_trend",
     "information_criteria",
 ]

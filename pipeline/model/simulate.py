@@ -12,11 +12,13 @@ Conventions (SI; see ``docs/CONTRACTS.md``)
 * The surface ``x_f`` is measured from its static equilibrium (so its sensor force is
   tared), ``x_f(0) = v_f(0) = 0``.
 * Compression ``delta = x_c - x_f``. The contact (child) force is
-  ``F = k delta + c delta_dot`` (Kelvin-Voigt), or with ``contact="hunt_crossley"``
-  ``F = k delta + c (delta / hc_delta_ref) delta_dot`` (damping that vanishes with the
-  compression; ``c`` keeps its unit N*s/m and ``hc_delta_ref`` in m is the compression
-  at which it reaches ``c``; the standard ``lambda delta delta_dot`` with
-  ``lambda = c / hc_delta_ref``).
+  ``F = k delta + c delta_dot`` (Kelvin-Voigt), or with ``contact="hunt_crossley"`` the
+  blended law ``F = k delta + c ((1 - s) + s delta / hc_delta_ref) delta_dot`` with
+  ``s = hc_blend`` in [0, 1] (default 1): at ``s = 1`` the pure Hunt-Crossley damping
+  that vanishes with the compression (``c`` keeps its unit N*s/m and ``hc_delta_ref`` in
+  m is the compression at which it reaches ``c``; the standard ``lambda delta delta_dot``
+  with ``lambda = c / hc_delta_ref``), at ``s = 0`` exactly Kelvin-Voigt (the law nests
+  it), in between a constant part ``(1 - s) c`` plus a compression-proportional part.
 * Child: ``m_c a_c = m_c g - F``; surface: ``m_f a_f = F - k_f x_f - c_f v_f``.
   Plate (sensor) force ``k_f x_f + c_f v_f`` (rigid ground: the contact force).
 * The child force ``F`` equals ``m_c (g - a_c)``: the paper's "impact force experienced by
@@ -39,8 +41,9 @@ Time stepping (``coupling=``)
 Each step is Newmark average acceleration with the contact state and coefficients frozen
 over the step and taken from the state at ``t_{i-1}`` (see :mod:`.newmark`); the bilinear
 body switches with the previous step's ``|delta|``, ``|delta_dot|`` (secant law).
-Hunt-Crossley's compression factor is frozen at the step's midpoint estimate
-``delta + dt/2 delta_dot`` from ``t_{i-1}`` (keeps second order).
+Hunt-Crossley's compression factor ``(1 - s) + s delta / hc_delta_ref`` is frozen at
+the step's midpoint estimate ``delta + dt/2 delta_dot`` from ``t_{i-1}`` (its ``delta``
+clipped at 0; keeps second order).
 
 * ``"monolithic"``: the coupled 2-DOF (3 with a torso) Newmark solve per step. If the
   state at the end of the step contradicts the assumed contact state (tensile force under
@@ -183,21 +186,25 @@ def n_steps_for(duration: float, dt: float) -> int:
 
 # ----------------------------------------------------------------------------- the engine
 def _law_force(k: float, c: float, delta: float, ddot: float, *, hunt_crossley: bool,
-               hc_ref: float) -> float:
+               hc_ref: float, hc_blend: float = 1.0) -> float:
     """The contact law's (unclipped) force for coefficients k, c at (delta, delta_dot)."""
     if hunt_crossley:
-        return k * delta + c * (delta / hc_ref) * ddot
+        return k * delta + c * ((1.0 - hc_blend) + hc_blend * delta / hc_ref) * ddot
     return k * delta + c * ddot
 
 
 def _contact_law(body, delta: float, ddot: float, *, hunt_crossley: bool, hc_ref: float,
-                 dt: float) -> tuple[float, float, float, float]:
+                 dt: float, hc_blend: float = 1.0) -> tuple[float, float, float, float]:
     """(k, c, c_step, F_ind): the body's coefficients chosen at this state, the damping
     frozen for the next step, and the law's force at the state (unclipped)."""
     k, c = body.coefficients(delta, ddot)
-    c_step = c * max(0.0, delta + 0.5 * dt * ddot) / hc_ref if hunt_crossley else c
+    if hunt_crossley:
+        c_step = c * ((1.0 - hc_blend)
+                      + hc_blend * max(0.0, delta + 0.5 * dt * ddot) / hc_ref)
+    else:
+        c_step = c
     return k, c, c_step, _law_force(k, c, delta, ddot, hunt_crossley=hunt_crossley,
-                                    hc_ref=hc_ref)
+                                    hc_ref=hc_ref, hc_blend=hc_blend)
 
 
 def _in_contact(delta: float, ddot: float, f_ind: float, clip: bool) -> bool:
@@ -244,7 +251,7 @@ def simulate(body: LinearBody | BilinearBody, surface: Rigid | SDOFSurface, /, *
              impact_velocity: float, dt: float = 1e-5, duration: float = 0.03,
              coupling: str = "monolithic", damper: str = "clip",
              contact: str = "kelvin_voigt", hc_delta_ref: float | None = None,
-             sensor_cutoff_hz: float | None = None, torso_mass: float = 0.0,
+             hc_blend: float = 1.0, sensor_cutoff_hz: float | None = None, torso_mass: float = 0.0,
              neck_stiffness: float = 0.0, neck_damping: float = 0.0,
              g: float = 9.81) -> SimulationResult:
     """Simulate one impact of ``body`` on ``surface`` (conventions in the module docstring).
@@ -268,6 +275,10 @@ def simulate(body: LinearBody | BilinearBody, surface: Rigid | SDOFSurface, /, *
         tensile), or the paper's geometric contact rule only.
     contact : {"kelvin_voigt", "hunt_crossley"}
         Contact law; Hunt-Crossley needs ``hc_delta_ref`` (m).
+    hc_blend : float
+        Hunt-Crossley blend s in [0, 1]: damping ``c ((1 - s) + s delta / hc_delta_ref)``;
+        1 (default) the pure Hunt-Crossley law, 0 Kelvin-Voigt. Used only with
+        ``contact="hunt_crossley"`` (validated always).
     sensor_cutoff_hz : float, optional
         2nd-order Butterworth low-pass of the plate force (Hz); None: ideal sensor.
     torso_mass, neck_stiffness, neck_damping : float
@@ -311,6 +322,10 @@ def simulate(body: LinearBody | BilinearBody, surface: Rigid | SDOFSurface, /, *
         if hc_delta_ref is None:
             raise ModelError("contact='hunt_crossley' needs hc_delta_ref (m)", field="hc_delta_ref")
         hc_ref = _finite("hc_delta_ref", hc_delta_ref, positive=True)
+    hc_s = _finite("hc_blend", hc_blend)
+    if not 0.0 <= hc_s <= 1.0:
+        raise ModelError(f"hc_blend must be a number in [0, 1] (the Hunt-Crossley blend s), "
+                         f"got {hc_s!r}", field="hc_blend")
     rigid = isinstance(surface, Rigid)
     f_max = newmark.max_natural_frequency_hz(
         body.mass, body.max_stiffness,
@@ -373,10 +388,11 @@ def simulate(body: LinearBody | BilinearBody, surface: Rigid | SDOFSurface, /, *
 
     for i in range(1, n + 2):
         d0, dd0 = rel(X[i - 1], V[i - 1])
-        kk, cc, cs, fi = _contact_law(body, d0, dd0, hunt_crossley=hunt, hc_ref=hc_ref, dt=dt)
+        kk, cc, cs, fi = _contact_law(body, d0, dd0, hunt_crossley=hunt, hc_ref=hc_ref, dt=dt,
+                                      hc_blend=hc_s)
 
         def law(d, dd):
-            return _law_force(kk, cc, d, dd, hunt_crossley=hunt, hc_ref=hc_ref)
+            return _law_force(kk, cc, d, dd, hunt_crossley=hunt, hc_ref=hc_ref, hc_blend=hc_s)
         s1 = _in_contact(d0, dd0, fi, clip)
         on[i - 1], f_ind[i - 1] = s1, fi
         if i == 1:
@@ -449,6 +465,7 @@ def simulate(body: LinearBody | BilinearBody, surface: Rigid | SDOFSurface, /, *
     ic, ip = int(np.argmax(F)), int(np.argmax(plate))
     settings = dict(coupling=coupling, damper=damper, contact=contact, dt=dt, duration=duration,
                     impact_velocity=v0, g=g, hc_delta_ref=hc_delta_ref if hunt else None,
+                    hc_blend=hc_s if hunt else None,
                     sensor_cutoff_hz=sensor_cutoff_hz, torso_mass=m_t,
                     neck_stiffness=k_n, neck_damping=c_n)
     return SimulationResult(

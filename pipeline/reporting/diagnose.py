@@ -12,6 +12,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..model import diagnosis as dg
 from ..model import residuals as res
 from ..stages import diagnose
 from . import plotting
@@ -43,6 +44,8 @@ def format_verdict(summary: Mapping[str, Any], /) -> str:
     v = summary["verdict"]
     gap = summary["gap"]
     loc = summary["located"]
+    names = dg.named(v)
+    floor = v.get("floor")
     lines = [f"diagnosis against the {summary['baseline']} baseline "
              f"(held-out gap, {gap['metric']}):",
              f"  gap {_f(gap['value'])} N = {_f(gap['ratio_to_noise'], '.1f')} x noise floor "
@@ -51,33 +54,50 @@ def format_verdict(summary: Mapping[str, Any], /) -> str:
              f"the residual energy), {v['where']['band']} band "
              f"({100 * v['where']['band_share']:.0f} %), amplitude-dependent: "
              f"{'yes' if loc['height_trend']['amplitude_dependent'] else 'no'}",
+             *([f"  held-out gap floor {_f(floor['rms_n'])} N (what an exact model leaves: "
+                f"repetitions {_f(floor['repetition_rms_n'])} N, estimation "
+                f"{_f(floor['estimation_rms_n'])} N; white noise {_f(floor['white_rms_n'])} N)"]
+               if floor else []),
              "",
              f"  {'effect':<20} {'gap before':>10} {'gap after':>10} {'shrink':>8}  note"]
     for e in summary["ranking"]:
-        note = "selected" if (e["effect"] == (v["effects"][0] if v["effects"] else None)) \
+        note = "selected" if (e["effect"] == (names[0] if names else None)) \
             else ("" if e.get("status") == "fitted" else e.get("reason", ""))
         lines.append(f"  {e['effect']:<20} {_f(e['gap_before']):>10} {_f(e['gap_after']):>10} "
                      f"{(_f(e['shrink_pct'], '.1f') + ' %') if e.get('shrink_pct') is not None else '-':>8}"
                      f"  {note}".rstrip())
     lines.append("")
-    if v["effects"]:
+    if names:
         lines.append("  verdict (forward selection):")
         for i, s in enumerate(v["steps"], 1):
             basis = s.get("basis", "held_out_gap")
+            conf = s.get("confidence")
             lines.append(f"    {i}. + {s['effect']:<20} gap -> {_f(s['gap_after'])} N "
                          f"({_f(s['gap_to_noise'], '.1f')} x noise)"
+                         + ("" if conf is None else f", confidence {_f(conf, '.2f')}")
                          + ("" if basis == "held_out_gap" else f", by {basis}"))
     else:
         lines.append("  verdict: no named effect explains the gap "
                      f"(it lies mostly in {v['where']['phase']}, {v['where']['band']} band)")
+    un = v.get("unexplained")
+    if un:
+        lines.append(f"  UNEXPLAINED: {un['statement']}")
+        sig = un.get("signature") or {}
+        mp = sig.get("mean_by_phase_n") or {}
+        lines.append("    mean residual per phase (N): " + ", ".join(
+            f"{k} {_f(x, '+.3g')}" for k, x in mp.items()) + f"; after D: "
+            f"{sig.get('sign_after_D', '-')}; Ljung-Box p {_f(sig.get('ljung_box_p'), '.2g')}")
     for ev in v.get("evidence", []):
-        if ev["effect"] in v["effects"]:
+        if ev["effect"] in names:
             continue  # already in the verdict, established by the measurement
         lines.append(f"  evidence without a gap change: {ev['effect']} (impact speed "
                      f"{100 * ev['speed_ratio']:.1f} +- {100 * ev['sem']:.1f} % of sqrt(2gh), "
                      f"{ev['source']})")
+    rf = v.get("floor")
+    to_floor = (f" = {_f(v['remaining_gap'] / rf['rms_n'], '.2f')} x its floor "
+                f"{_f(rf['rms_n'])} N" if rf and rf.get("rms_n") else "")
     lines.append(f"  remaining gap {_f(v['remaining_gap'])} N = "
-                 f"{_f(v['remaining_gap_to_noise'], '.1f')} x noise; stopped: "
+                 f"{_f(v['remaining_gap_to_noise'], '.1f')} x noise{to_floor}; stopped: "
                  f"{v['stopped_because']}")
     return "\n".join(lines)
 
@@ -160,7 +180,7 @@ def write_report(archive_path: str | Path, out: str | Path, /, *,
 
     rk = [e for e in doc["ranking"] if e.get("status") == "fitted"]
     fig, ax = plt.subplots(figsize=(6, 0.4 * len(rk) + 1.4))
-    first = doc["verdict"]["effects"][0] if doc["verdict"]["effects"] else None
+    first = (dg.named(doc["verdict"]) or [None])[0]
     vals = [e["shrink_pct"] for e in rk]
     colors = ["tab:green" if e["effect"] == first else "tab:gray" for e in rk]
     ax.barh(range(len(rk)), vals, color=colors)

@@ -197,6 +197,49 @@ def write_figures(results: Mapping[str, Any], out_dir: str | os.PathLike, /) -> 
     return paths
 
 
+def copy_or_write_figures(archive_path: str | os.PathLike, results: Mapping[str, Any],
+                          out_dir: str | os.PathLike, /) -> list[str]:
+    """The Fig. 9 figures in ``out_dir``: copied from the floors step's folder
+    (``floors_figures/`` beside ``archive_path``) when every PNG of :func:`figure_names`
+    and its SVG are there and none is older than the archive, else drawn from ``results``
+    by :func:`write_figures`.
+
+    The step draws those files from the stored study, and drawing is deterministic (the
+    same study gives the same bytes), so a copy is what a new drawing would write, without
+    drawing the seven figures twice in one run (the report used to: about 10 s).
+
+    Parameters
+    ----------
+    archive_path
+        The floors archive the results were read from.
+    results
+        The stored study (:func:`pipeline.stages.floors.read_results`), drawn from if the
+        step's figures are missing or older than the archive.
+    out_dir
+        Folder to write into (created if missing).
+
+    Returns
+    -------
+    list of str
+        The PNG paths in ``out_dir``, ``fig9.png`` first (an SVG beside each).
+    """
+    src = Path(archive_path).parent / FIGURES_DIR
+    out = Path(out_dir)
+    names = figure_names()
+    files = [src / n for n in names] + [plotting.vector_path(src / n) for n in names]
+    try:
+        made = Path(archive_path).stat().st_mtime
+        fresh = all(p.stat().st_mtime >= made for p in files)
+    except FileNotFoundError:
+        fresh = False
+    if not fresh or src.resolve() == out.resolve():
+        return write_figures(results, out)
+    for p in files:
+        with arc.atomic_path(out / p.name, suffix=p.suffix) as tmp:
+            tmp.write_bytes(p.read_bytes())
+    return [str(out / n) for n in names]
+
+
 # =========================================================================== reproduction
 #: The paper's claims (§5 and conclusion iv), each with the sweeps and band it refers to.
 PAPER_CLAIMS = (

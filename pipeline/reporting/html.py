@@ -721,13 +721,17 @@ def waterfall(doc: Mapping[str, Any], /) -> str:
 
 def _verdict_text(doc: Mapping[str, Any]) -> str:
     v = doc["verdict"]
-    effects = v.get("effects") or []
-    what = (" then ".join(f"<code>{esc(e)}</code>" for e in effects) if effects
-            else "no named effect explains the gap")
+    effects = [e if isinstance(e, dict) else {"effect": e} for e in v.get("effects") or []]
+    what = (" then ".join(f"<code>{esc(e['effect'])}</code>" + (
+        f" (confidence {esc(fmt(e['confidence']))})" if e.get("confidence") is not None
+        else "") for e in effects) if effects else "no named effect explains the gap")
+    un = v.get("unexplained")
     return (f"<p><strong>Verdict</strong> ({esc(doc['baseline'])} baseline): {what}; remaining "
             f"gap {esc(fmt(v.get('remaining_gap')))} N = "
-            f"{esc(fmt(v.get('remaining_gap_to_noise')))} &times; noise (stopped: "
-            f"{esc(v.get('stopped_because', '-'))}).</p>")
+            f"{esc(fmt(v.get('remaining_gap_to_noise')))} &times; noise, held-out gap floor "
+            f"{esc(fmt((v.get('floor') or {}).get('rms_n')))} N (stopped: "
+            f"{esc(v.get('stopped_because', '-'))}).</p>"
+            + (f"<p><strong>Unexplained:</strong> {esc(un['statement'])}.</p>" if un else ""))
 
 
 def _card_diagnose(fx: Facts) -> str:
@@ -1136,6 +1140,7 @@ def _section_validate(fx: Facts, figs: Figures) -> str:
 
 def _ranking_rows(doc: Mapping[str, Any]) -> list[dict[str, Any]]:
     first = (doc["verdict"].get("effects") or [None])[0]
+    first = first["effect"] if isinstance(first, dict) else first
     rows = []
     for e in doc.get("ranking") or []:
         note = "selected first" if e["effect"] == first else (
@@ -1184,7 +1189,9 @@ def _section_floors(fx: Facts, figs: Figures) -> str:
         return not_run("floors", why)
     results = fx.floors
     summ = results.get("summary") or {}
-    paths = floors_report.write_figures(results, figs.out / "floors")
+    # the floors step drew them from this study: copied, not drawn again
+    paths = floors_report.copy_or_write_figures(fx.floors_path, results,
+                                                figs.out / "floors")
     out = [f"<p>A linear human SDOF falling {esc(fmt(summ.get('height_m')))} m onto an SDOF "
            "floor, against the same fall onto rigid ground: the impact peak error (IPE, eq. 10) "
            "is what the rigid-floor assumption gets wrong. "

@@ -246,8 +246,8 @@ def _check(config: DiagnoseConfig, baseline: str) -> None:
     if baseline not in BASELINES:
         raise ConfigError(f"unknown baseline {baseline!r}: expected one of "
                           f"{', '.join(BASELINES)}", field="baseline")
-    if config.coupling not in ("monolithic", "staggered"):
-        raise ConfigError(f"coupling must be 'monolithic' or 'staggered', got "
+    if config.coupling not in ("exact", "monolithic", "staggered"):
+        raise ConfigError(f"coupling must be 'exact', 'monolithic' or 'staggered', got "
                           f"{config.coupling!r}", field="diagnose.coupling")
     for name in ("fit_window_s", "eval_window_s", "dt", "z"):
         if not getattr(config, name) > 0:
@@ -260,7 +260,8 @@ def _check(config: DiagnoseConfig, baseline: str) -> None:
     if config.fit_window_s > config.eval_window_s:
         raise ConfigError("fit_window_s must not exceed eval_window_s",
                           field="diagnose.fit_window_s")
-    for name in ("max_effects", "popsize", "maxiter", "ident_trials", "jobs", "restarts"):
+    for name in ("max_effects", "popsize", "maxiter", "ident_trials", "jobs", "restarts",
+                 "confidence_resamples"):
         if getattr(config, name) < 1:
             raise ConfigError(f"must be >= 1, got {getattr(config, name)!r}",
                               field=f"diagnose.{name}")

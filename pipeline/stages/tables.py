@@ -231,7 +231,8 @@ def _diagnosis(f: h5py.File, baselines: list[str]) -> list[dict[str, Any]]:
     for b in baselines:
         with reading(f, f"diagnose/{b}", f"diagnose --baseline {b}") as g:
             doc = json.loads(g.attrs["summary__json"])
-            known, noise = set(doc["verdict"]["effects"]), _num(doc["gap"]["noise_floor"])
+            known = {e["effect"] if isinstance(e, dict) else e for e in doc["verdict"]["effects"]}
+            noise = _num(doc["gap"]["noise_floor"])
             for rd in doc.get("rounds") or [{"round": 1, "ranking": doc["ranking"]}]:
                 rows += [{"baseline": b, "round": int(rd["round"]), "rank": rank,
                           "effect": str(c["effect"]), "status": str(c["status"]),

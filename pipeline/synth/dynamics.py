@@ -12,13 +12,15 @@ Degrees of freedom (SI units, lab z up, metres; the plate surface rests at z = 0
     z_h, v_h   head contact point (the undeformed bottom of the head) and its velocity
     q,  dq     neck deformation: torso position minus head position minus rest length
     u,  du     top-plate displacement, positive DOWN, from its static equilibrium
+    w,  dw     second plate mode (``plate_second_mode``, ``m_2 > 0``): deflection of the
+               plate under the head relative to its rigid-body motion u, positive DOWN
     z_l, v_l   a limb (hand/foot) contact point that may strike the plate after the head
     y_i, dy_i  states of a 2nd-order Butterworth anti-alias filter applied to the three
                force signals [head contact force, limb contact force, plate sensor force]
 
 Forces::
 
-    delta   = -u - z_h                (compression of the head contact, m)
+    delta   = -u - w - z_h            (compression of the head contact, m)
     F_c     = contact(delta, d delta) (>= 0, on the head, upward; on the plate, downward)
     F_neck  = k_n q + c_n dq          (pulls the head up when the torso lags above)
     F_l     = max(0, k_l delta_l + c_l d delta_l)   limb contact, Kelvin-Voigt clipped
@@ -30,7 +32,20 @@ alpha_k*k1 above; c1 below v_bl, alpha_c*c1 above), switched smoothly with a log
 of relative width ``w_frac`` and evaluated on the current state (not lagged like the paper's
 agent-based scheme). The damping term is multiplied by ``(1 - s) + s * delta / x_ref``
 (Hunt-Crossley style, ``s`` = tensionless strength): with s = 1 the damping vanishes with
-the compression, so the contact cannot pull. The total is clipped at zero (no adhesion).
+the compression, so the contact cannot pull. The total is clipped at ``-f_pull`` (N, the
+pull-off force; 0 by default: no adhesion): while ``delta >= 0`` the contact carries the
+law's force as long as it is above ``-f_pull`` -- with ``f_pull > 0`` the (damper's)
+tension is transmitted to the plate (``adhesive_contact``) -- and it separates where the
+law's force would fall below ``-f_pull`` (the force jumps from ``-f_pull`` to 0) or where
+``delta`` returns to 0 (a jump from the law's tension there to 0).
+
+Second plate mode (``m_2 > 0``, SDOF surface only): of the top mass ``m_f`` a share
+``m_2`` (kg) under the head moves with ``u + w`` and is joined to the rest (``m_f - m_2``,
+on the sensors, moving with ``u``) by a spring-damper ``k_2``, ``c_2`` (the plate's bending
+stiffness): ``m_2 (u + w)'' = F_c - F_2`` and ``(m_f - m_2) u'' = F_l + F_2 - k_f u -
+c_f du`` with ``F_2 = k_2 w + c_2 dw``. The sensors still measure ``k_f u + c_f du``; the
+coupled plate has two modes (the second above the first by about ``sqrt(k_2 / m_2) /
+f_1``). The limb strikes the rigid-body part ``u``. With ``m_2 = 0`` (default) w = dw = 0.
 
 If the surface is rigid (``rigid`` flag) u = du = 0 and F_p = F_c + F_l.
 """
@@ -53,12 +68,14 @@ PARAM_NAMES = (
     "m_l", "k_l", "c_l", "limb", "z_l0", "v_l0",
     "filt", "w_a", "zeta_a",
     "g", "v0",
+    "f_pull",
+    "m_2", "k_2", "c_2",
 )
 P = {name: i for i, name in enumerate(PARAM_NAMES)}
-N_STATE = 14
+N_STATE = 16
 # Output channels recorded at every sample instant.
 OUT_NAMES = ("F_c", "F_l", "F_p", "Fc_f", "Fl_f", "Fp_f", "z_h", "z_t_rel", "z_l", "u",
-             "v_h", "dq", "v_l", "du")
+             "v_h", "dq", "v_l", "du", "w", "dw")
 N_OUT = len(OUT_NAMES)
 # Peaks tracked at every integration step.
 PEAK_NAMES = ("F_p_max", "t_F_p_max", "F_c_max", "t_F_c_max", "Fp_f_max", "t_Fp_f_max",
@@ -97,14 +114,14 @@ def contact_force(delta, ddelta, p):
     if delta < 0.0:
         return 0.0
     f = contact_law(delta, ddelta, p)
-    return f if f > 0.0 else 0.0
+    return f if f > -p[29] else 0.0
 
 
 @numba.njit(cache=True)
 def _forces(y, p, out):
     """Fill ``out`` with [F_c, F_l, F_p, F_neck] for state ``y``."""
-    delta = -y[4] - y[0]
-    ddelta = -y[5] - y[1]
+    delta = -y[4] - y[14] - y[0]
+    ddelta = -y[5] - y[15] - y[1]
     fc = contact_force(delta, ddelta, p)
     fl = 0.0
     if p[21] > 0.0:
@@ -144,9 +161,20 @@ def _rhs(y, p, dy, f):
     if p[17] > 0.0:
         dy[4] = 0.0
         dy[5] = 0.0
+        dy[14] = 0.0
+        dy[15] = 0.0
+    elif p[30] > 0.0:
+        f2 = p[31] * y[14] + p[32] * y[15]
+        a_u = (fl + f2 - p[15] * y[4] - p[16] * y[5]) / (p[14] - p[30])
+        dy[4] = y[5]
+        dy[5] = a_u
+        dy[14] = y[15]
+        dy[15] = (fc - f2) / p[30] - a_u
     else:
         dy[4] = y[5]
         dy[5] = (fc + fl - p[15] * y[4] - p[16] * y[5]) / p[14]
+        dy[14] = 0.0
+        dy[15] = 0.0
     if p[21] > 0.0:
         dy[6] = y[7]
         dy[7] = -g + fl / p[18]
@@ -185,7 +213,7 @@ def _rk4(y, h, p, out, k1, k2, k3, k4, tmp, f):
 @numba.njit(cache=True, inline="always")
 def _gaps(y, p):
     """Signed compressions of the head and limb contacts (m; >= 0 means touching)."""
-    dh = -y[4] - y[0]
+    dh = -y[4] - y[14] - y[0]
     dl = -y[4] - y[6] if p[21] > 0.0 else -1.0
     return dh, dl
 
@@ -194,14 +222,16 @@ def _gaps(y, p):
 def _switch(y, p, which):
     """Continuous switching function of contact ``which`` (0 head, 1 limb), in N.
 
-    min(k * compression, unclipped law): positive exactly while the contact carries load,
-    so its zero crossings are the onsets (compression reaches 0 while the law pushes) and
-    the releases (the law reaches 0: no adhesion) of the contact.
+    min(k * compression, unclipped law + f_pull): positive exactly while the contact
+    carries load, so its zero crossings are the onsets (compression reaches 0 while the law
+    pushes) and the releases (the law reaches -f_pull: 0 without adhesion; or the
+    compression returns to 0) of the contact. It is continuous in the state although the
+    force jumps at an adhesive release.
     """
     if which == 0:
-        d = -y[4] - y[0]
-        dd = -y[5] - y[1]
-        law = contact_law(d if d > 0.0 else 0.0, dd, p)
+        d = -y[4] - y[14] - y[0]
+        dd = -y[5] - y[15] - y[1]
+        law = contact_law(d if d > 0.0 else 0.0, dd, p) + p[29]
         kd = p[1] * d
     else:
         if p[21] <= 0.0:
@@ -266,8 +296,9 @@ def _step_with_events(y, h, p, out, k1, k2, k3, k4, tmp, f, y0, ya):
         if onset:
             # Snap onto the surface if the compression (not the law) is what crossed.
             if which == 0:
-                if p[1] * (-ya[4] - ya[0]) <= contact_law(0.0, -ya[5] - ya[1], p):
-                    ya[0] = -ya[4]
+                if p[1] * (-ya[4] - ya[14] - ya[0]) <= contact_law(
+                        0.0, -ya[5] - ya[15] - ya[1], p) + p[29]:
+                    ya[0] = -ya[4] - ya[14]
             else:
                 ya[6] = -ya[4]
         for i in range(n):
@@ -344,11 +375,14 @@ def integrate_trial(p, y_init, t0, t_first, n_samples, fs, n_fine, n_coarse,
                 if fpf > peaks[4]:
                     peaks[4] = fpf
                     peaks[5] = t
-                dlt = -y[4] - y[0]
+                dlt = -y[4] - y[14] - y[0]
                 if in_first_contact:
                     if dlt > peaks[6]:
                         peaks[6] = dlt
-                    if f[0] <= 0.0 and t > t0:
+                    # released: no head force (with adhesion: the switch says so, the
+                    # force itself is tensile before the release)
+                    released = (f[0] <= 0.0) if p[29] <= 0.0 else (_switch(y, p, 0) <= 0.0)
+                    if released and t > t0:
                         peaks[7] = t
                         in_first_contact = False
                 else:
@@ -375,6 +409,8 @@ def integrate_trial(p, y_init, t0, t_first, n_samples, fs, n_fine, n_coarse,
         out[i_s, 11] = y[3]
         out[i_s, 12] = y[7]
         out[i_s, 13] = y[5]
+        out[i_s, 14] = y[14]
+        out[i_s, 15] = y[15]
 
 
 def energy(samples: np.ndarray, p: np.ndarray, /) -> np.ndarray:
@@ -382,7 +418,8 @@ def energy(samples: np.ndarray, p: np.ndarray, /) -> np.ndarray:
 
     Kinetic + gravitational (heights from z = 0) + plate spring (the plate's gravity is
     balanced at its static equilibrium, from which ``u`` is measured) + neck spring + the
-    *linear* contact springs (k1, k_l). Exactly conserved only without damping and without
+    *linear* contact springs (k1, k_l) (+ the second plate mode's kinetic and spring
+    energy). Exactly conserved only without damping and without
     the bilinear/Hunt-Crossley laws; used by the tests.
     """
     o = {name: samples[:, i] for i, name in enumerate(OUT_NAMES)}
@@ -392,13 +429,17 @@ def energy(samples: np.ndarray, p: np.ndarray, /) -> np.ndarray:
         vt = o["v_h"] + o["dq"]
         e = e + (0.5 * p[P["m_t"]] * vt ** 2 + p[P["m_t"]] * g * (o["z_h"] + o["z_t_rel"])
                  + 0.5 * p[P["k_n"]] * o["z_t_rel"] ** 2)
-    if p[P["rigid"]] <= 0:
+    if p[P["rigid"]] <= 0 and p[P["m_2"]] > 0:
+        m2 = p[P["m_2"]]
+        e = e + (0.5 * (p[P["m_f"]] - m2) * o["du"] ** 2 + 0.5 * m2 * (o["du"] + o["dw"]) ** 2
+                 + 0.5 * p[P["k_f"]] * o["u"] ** 2 + 0.5 * p[P["k_2"]] * o["w"] ** 2)
+    elif p[P["rigid"]] <= 0:
         e = e + 0.5 * p[P["m_f"]] * o["du"] ** 2 + 0.5 * p[P["k_f"]] * o["u"] ** 2
     if p[P["limb"]] > 0:
         dl = np.clip(-o["u"] - o["z_l"], 0.0, None)
         e = e + (0.5 * p[P["m_l"]] * o["v_l"] ** 2 + p[P["m_l"]] * g * o["z_l"]
                  + 0.5 * p[P["k_l"]] * dl ** 2)
-    d = np.clip(-o["u"] - o["z_h"], 0.0, None)
+    d = np.clip(-o["u"] - o["w"] - o["z_h"], 0.0, None)
     return e + 0.5 * p[P["k1"]] * d ** 2
 
 
@@ -427,7 +468,8 @@ def run(p: np.ndarray, /, *, t0: float, t_first: float, n_samples: int, fs: floa
     Raises
     ------
     ModelError
-        If ``p`` has the wrong length or non-finite entries, or a step/rate is not > 0.
+        If ``p`` has the wrong length or non-finite entries, a step/rate is not > 0, or
+        the second plate mode's mass/stiffness are out of range.
     """
     p = np.ascontiguousarray(p, dtype=np.float64)
     if p.shape != (len(PARAM_NAMES),):
@@ -438,6 +480,11 @@ def run(p: np.ndarray, /, *, t0: float, t_first: float, n_samples: int, fs: floa
         raise ModelError(f"parameters must be finite, got non-finite {bad}", field="p")
     if dt_fine <= 0 or dt_coarse <= 0 or fs <= 0:
         raise ModelError("dt_fine, dt_coarse and fs must be > 0", field="dt")
+    m2 = float(p[P["m_2"]])
+    if m2 < 0 or (m2 > 0 and p[P["rigid"]] <= 0 and not (m2 < p[P["m_f"]] and p[P["k_2"]] > 0)):
+        raise ModelError(f"second plate mode needs 0 < m_2 < m_f and k_2 > 0, got m_2 = {m2!r} "
+                         f"kg, m_f = {float(p[P['m_f']])!r} kg, k_2 = {float(p[P['k_2']])!r} N/m",
+                         field="m_2")
     n_fine = max(1, int(round(1.0 / (fs * dt_fine))))
     n_coarse = max(1, int(round(1.0 / (fs * dt_coarse))))
     out = np.zeros((n_samples, N_OUT))
@@ -451,7 +498,7 @@ def default_params(**overrides: float) -> np.ndarray:
     """A parameter vector with plausible linear-body values (for tests and examples).
 
     Head 0.21 kg at 70 Hz, zeta 0.25; AMTI BP400600 datasheet plate (15 kg, 370 Hz, 1 %);
-    no torso, limb or filter; g = 9.81 m/s^2; v0 = sqrt(2 g 0.5 m).
+    no torso, limb, filter, adhesion or second plate mode; g = 9.81 m/s^2; v0 = sqrt(2 g 0.5 m).
     """
     m, f, z = 0.21, 70.0, 0.25
     w = 2 * np.pi * f
@@ -463,7 +510,7 @@ def default_params(**overrides: float) -> np.ndarray:
                 m_f=mf, k_f=mf * wf * wf, c_f=2 * zf * mf * wf, rigid=0.0,
                 m_l=0.02, k_l=0.0, c_l=0.0, limb=0.0, z_l0=1.0, v_l0=0.0,
                 filt=0.0, w_a=2 * np.pi * 300.0, zeta_a=1 / np.sqrt(2.0),
-                g=9.81, v0=np.sqrt(2 * 9.81 * 0.5))
+                g=9.81, v0=np.sqrt(2 * 9.81 * 0.5), f_pull=0.0, m_2=0.0, k_2=0.0, c_2=0.0)
     for k, v in overrides.items():
         if k not in P:
             raise TypeError(f"unknown parameter {k!r}")

@@ -7,6 +7,9 @@ two (except where stated). ``"weak"`` is a nominal "near the detection limit" pr
 sets parameters explicitly (keys as in :data:`EFFECTS` ``params``), optionally with a
 ``"strength"`` key for the ones not given.
 
+``adhesive_contact`` and ``plate_second_mode`` (:data:`UNREGISTERED`) are generator-only
+effects, outside the diagnosis library, for testing how the diagnosis reports a gap it cannot name.
+
 ``plate_dynamics`` is the exception: it is ON (s = 1) unless set to 0, because the lab's
 plate is never rigid; ``s`` scales the plate's compliance (f_n = f_insitu / sqrt(s)).
 """
@@ -25,6 +28,13 @@ V_REF_M_S = math.sqrt(2 * 9.81 * 0.5)
 
 PRESETS = {"weak": 0.3, "clear": 1.0, "on": 1.0, "off": 0.0}
 """Named strengths accepted wherever a strength is (CLI ``--effect NAME=weak``)."""
+
+ADHESIVE_PULL_OFF_N = 20.0
+"""Pull-off force of ``adhesive_contact`` at clear strength, N."""
+
+UNREGISTERED = ("adhesive_contact", "plate_second_mode")
+"""Effects of the generator that are deliberately not in the diagnosis library
+(:mod:`pipeline.model.effects`): the diagnosis must report them as an unexplained gap."""
 
 
 @dataclass(frozen=True)
@@ -84,6 +94,18 @@ EFFECTS: dict[str, Effect] = {e.name: e for e in (
            "Hunt-Crossley-style contact: damping scaled by (1 - s) + s * delta / x_ref, so "
            "at s = 1 it vanishes with the compression (s capped at 1)",
            lambda s: {"hc_strength": min(s, 1.0), "x_ref_m": 3e-3}),
+    Effect("adhesive_contact",
+           "the head contact can pull: while the compression is positive the contact "
+           "transmits the law's tension down to -pull_off_force_n (clear: 20 N), and it "
+           "separates where the tension would exceed it (not in the diagnosis registry)",
+           lambda s: {"pull_off_force_n": _lin(0.0, ADHESIVE_PULL_OFF_N, s)}),
+    Effect("plate_second_mode",
+           "a second top-plate mode: a share mass_share of the top mass under the head is "
+           "joined to the rest by a spring-damper tuned to frequency_ratio x the plate's "
+           "frequency (damping_ratio); clear: 10 %, 2.6, 3 % (coupled modes about 1 : 2.7; "
+           "not in the diagnosis registry)",
+           lambda s: {"mass_share": _lin(0.0, 0.1, s), "frequency_ratio": 2.6,
+                      "damping_ratio": 0.03}),
 )}
 
 PAPER_BILINEAR_CHILD: dict[str, float] = {

@@ -351,8 +351,21 @@ def _plate_insitu(cfg: SynthConfig, eff: dict[str, dict[str, float]]) -> dict[st
     k = m * w * w / comp if not rigid else math.inf
     c = 2 * z * m * w / math.sqrt(comp) if not rigid else math.inf
     f_eff = math.sqrt(k / m) / (2 * math.pi) if not rigid else math.inf
-    return {"rigid": rigid, "top_mass_kg": m, "natural_frequency_hz": f_eff,
-            "damping_ratio": z, "stiffness_n_m": k, "damping_n_s_m": c}
+    out = {"rigid": rigid, "top_mass_kg": m, "natural_frequency_hz": f_eff,
+           "damping_ratio": z, "stiffness_n_m": k, "damping_n_s_m": c}
+    sm = eff.get("plate_second_mode")
+    if sm and sm["mass_share"] > 0 and not rigid:
+        m2 = sm["mass_share"] * m
+        w2 = 2 * math.pi * sm["frequency_ratio"] * f_eff
+        k2 = m2 * w2 * w2
+        # undamped modes of [u, u + w]: (m - m2) on k, m2 joined to it by k2
+        mm = np.diag([m - m2, m2])
+        kk = np.array([[k + k2, -k2], [-k2, k2]])
+        lam = np.sort(np.linalg.eigvals(np.linalg.solve(mm, kk)).real)
+        out["second_mode"] = {"mass_kg": m2, "stiffness_n_m": k2,
+                              "damping_n_s_m": 2 * sm["damping_ratio"] * m2 * w2,
+                              "coupled_frequencies_hz": (np.sqrt(lam) / (2 * math.pi)).tolist()}
+    return out
 
 
 def _params(plan: _TrialPlan, cfg: SynthConfig, eff: dict[str, dict[str, float]],
@@ -367,7 +380,7 @@ def _params(plan: _TrialPlan, cfg: SynthConfig, eff: dict[str, dict[str, float]]
                                   m_f=plate["top_mass_kg"], k_f=0.0, c_f=0.0, rigid=1.0,
                                   m_l=d["limb_mass"], k_l=0.0, c_l=0.0, limb=0.0, z_l0=1.0,
                                   v_l0=0.0, filt=0.0, w_a=1.0, zeta_a=1 / math.sqrt(2),
-                                  g=cfg.g, v0=v0)
+                                  g=cfg.g, v0=v0, f_pull=0.0, m_2=0.0, k_2=0.0, c_2=0.0)
     body: dict[str, Any] = {"mass_kg": m, "frequency_hz": f, "damping_ratio": z,
                             "stiffness_n_m": vals["k1"], "damping_n_s_m": vals["c1"]}
     if not plate["rigid"]:
@@ -384,6 +397,13 @@ def _params(plan: _TrialPlan, cfg: SynthConfig, eff: dict[str, dict[str, float]]
     if hc:
         vals.update(hc_s=hc["hc_strength"], hc_xref=hc["x_ref_m"])
         body.update(hc_strength=hc["hc_strength"], hc_x_ref_m=hc["x_ref_m"])
+    sm = plate.get("second_mode")
+    if sm:
+        vals.update(m_2=sm["mass_kg"], k_2=sm["stiffness_n_m"], c_2=sm["damping_n_s_m"])
+    ad = eff.get("adhesive_contact")
+    if ad and ad["pull_off_force_n"] > 0:
+        vals.update(f_pull=ad["pull_off_force_n"])
+        body.update(pull_off_force_n=ad["pull_off_force_n"])
     tb = eff.get("two_body")
     if tb and tb["torso_mass_kg"] > 0:
         mt = tb["torso_mass_kg"]

@@ -487,7 +487,7 @@ def key_result(stage: str, summary: Any, /) -> str:
             for b, v in _models(s, "diagnose").items():
                 verdict = v["verdict"]
                 parts.append(f"gap {_n(v['gap']['value'])} -> {_n(verdict['remaining_gap'])}"
-                             f" N: {', '.join(verdict['effects']) or 'no named effect'}")
+                             f" N: {', '.join(e['effect'] if isinstance(e, dict) else e for e in verdict['effects']) or 'no named effect'}")
             return "; ".join(parts)
         if stage == "tables":
             t = s.get("tables", {})

@@ -40,6 +40,10 @@ class KernelCost:
         Shift of the impact instant in s (model time = sample_times + offset).
     g : float
         Gravitational acceleration in m/s^2.
+    exact : bool
+        Evaluate the model exactly (:mod:`pipeline.model.exact`: the converged solution of
+        the monolithic model, no step error; ``dt`` and ``coupling`` then only describe the
+        histories other code simulates) instead of on the time-stepping kernel.
     """
 
     body: str
@@ -51,6 +55,7 @@ class KernelCost:
     measured: np.ndarray
     offset: float
     g: float
+    exact: bool = False
 
     def with_offset(self, offset: float, /) -> "KernelCost":
         """The same cost with the impact instant shifted by ``offset`` s."""
@@ -66,11 +71,13 @@ class KernelCost:
 
     def batch(self, params: Mapping[str, np.ndarray], /, *, return_samples: bool = False
               ) -> Any:
-        """The kernel's :class:`~pipeline.model.kernel.BatchResult` for ``params``.
+        """The sampled result for ``params``: ``.rss`` and ``.samples`` (the kernel's
+        :class:`~pipeline.model.kernel.BatchResult`, or :class:`~pipeline.model.exact.
+        SampledResult` when ``exact``).
 
         (The kernel holds its own lock: threads of one process never enter it at once.)
         """
-        from .. import kernel
+        from .. import exact, kernel
 
         st = np.asarray(self.sample_times, dtype=float) + self.offset
         n = int(np.broadcast(*[np.asarray(v) for v in params.values()]).shape[0]) \
@@ -79,6 +86,10 @@ class KernelCost:
         p["impact_velocity"] = np.full(n, self.impact_velocity)
         for k, v in self.surface.items():
             p[k] = np.full(n, float(v))
+        if self.exact:
+            return exact.sample_batch(p, body=self.body, surface="plate", sample_times=st,
+                                      measured=self.measured, return_samples=return_samples,
+                                      g=self.g)
         return kernel.simulate_batch(p, body=self.body, surface="plate",
                                      coupling=self.coupling, dt=self.dt,
                                      duration=float(st.max()) + 3 * self.dt,

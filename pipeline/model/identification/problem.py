@@ -120,7 +120,7 @@ def cost_for(trial: MeasuredTrial, /, *, body: str, surface: Mapping[str, float]
     v = math.sqrt(2.0 * config.g * trial.drop_height)
     return KernelCost(body, dict(surface), v, config.dt, config.coupling,
                       np.asarray(trial.sample_times), np.asarray(trial.measured), 0.0,
-                      config.g)
+                      config.g, exact=config.exact_cost)
 
 
 def linear_axes(config: IdentifyConfig, /, *, coarse: bool) -> tuple[np.ndarray, ...]:

@@ -1,0 +1,1031 @@
+"""Exact sampled plate force of the piecewise-linear contact models (state-transition steps).
+
+Same model definitions as :mod:`pipeline.model.simulate` (read its docstring for the
+conventions: displacements positive downward, compression ``delta = x_c - x_f``, the
+contact force ``k delta + c delta_dot``, the ``clip`` rule, the bilinear secant law, the
+two-body child, the sensor low-pass), but not a time-stepping scheme of them: between
+contact events every model here is a *linear* system with constant forcing,
+``z' = A_m z + b_m`` (mode ``m``: separated, or in contact on one of the bilinear
+branches), whose solution over any interval ``s`` is ``z(t + s) = expm(A_m s) z(t)``
+(augmented with a constant state for the forcing). The only approximation left is where
+the events (separation, re-contact, the bilinear branch switches) fall; they are located
+inside each step from the exact state and its exact derivative at both ends (cubic Hermite
+root, then one Newton correction with an exact propagation), so the result is the
+converged (dt -> 0) solution of the model to within round-off and event location
+(~1e-9 s). Newmark's period error grows through the plate ringing (0.09-0.25 N rms at
+dt = 1e-5 s over the paper's ranges, issue 16); here there is none.
+
+* The sensor is the analogue 2nd-order Butterworth low-pass (the limit of the kernel's
+  bilinear-transform filter as the step goes to 0), two more linear states fed by the
+  plate force.
+* The bilinear branches switch when ``|delta|`` crosses ``x_bl`` and ``|delta_dot|``
+  crosses ``v_bl`` (the limit of the kernel's previous-step switching).
+* Hunt-Crossley contact (``k delta + c ((1 - s) + s delta / delta_ref) delta_dot``) is the
+  one nonlinear law: its contact phases are integrated by classical RK4 at
+  :data:`RK4_STEP_S` (fourth order, ~1e-10 of the force per step), everything else
+  exactly; ``s = 0`` is Kelvin-Voigt and exact.
+
+Steps: a set's sample instants must be evenly spaced (spacing ``D``); the internal step is
+``D / M`` with the smallest ``M`` for which the mechanical modes turn by at most
+:data:`MAX_TURN` rad per step (events are searched per step). ``expm(A_m h)`` is computed
+once per set and mode (scaling and squaring of a Taylor series), so a step costs one small
+matrix-vector product whatever the frequencies (the sensor's fast poles included).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+from numba import njit, prange
+
+from ..errors import ModelError
+
+MAX_TURN = 1.0
+"""Largest phase (rad) a mechanical mode turns in one internal step: the event search's
+resolution (a sign change of an event function inside one step is found from the end
+values and slopes, so the step must be short against the oscillations)."""
+
+_BUTTER_ZETA = 1.0 / math.sqrt(2.0)
+
+#: Parameter names (SI) and defaults (None: required), as the kernel's.
+PARAMS: dict[str, float | None] = {
+    "mass": None, "stiffness": None, "damping": None, "impact_velocity": None,
+    "surface_mass": None, "surface_stiffness": None, "surface_damping": None,
+    "x_bl": math.inf, "v_bl": math.inf, "alpha_k": 1.0, "alpha_c": 1.0,
+    "sensor_cutoff_hz": None, "torso_mass": None, "neck_stiffness": None,
+    "neck_damping": 0.0, "hc_delta_ref": None, "hc_blend": 1.0,
+}
+_FIELDS = tuple(PARAMS) + ("_rk4_step",)
+(_MH, _K1, _C1, _V0, _MF, _KF, _CF, _XBL, _VBL, _AK, _AC, _FC, _MT, _KN, _CN, _HCR, _HCS,
+ _HRK) = range(18)
+
+RK4_STEP_S = 1e-5
+"""Largest classical Runge-Kutta step (s) of a Hunt-Crossley contact phase (the one
+nonlinear law; every other phase is propagated exactly). Fourth order: at 1e-5 s the
+fastest mechanical mode (<= ~2.5 kHz rad/s) turns 0.025 rad per step, a local error
+~1e-10 of the force; with a sensor the step is also kept below 0.05 / its pole."""
+
+
+# --------------------------------------------------------------------------- numerics
+@njit(cache=True)
+def _expm(A, t, out, tmp, term):
+    """``out = expm(A t)`` for a small square A.
+
+    Balanced first (a diagonal similarity ``B = D^-1 A D`` with powers of two, Osborne's
+    sweeps: the states mix metres, m/s and N, so the raw norm is ~w^2 t and would need a
+    dozen squarings), then scaling and squaring of a Taylor series (||B s|| <= 0.5, 18
+    terms: truncation below 1e-22), then ``D expm(B t) D^-1``."""
+    n = A.shape[0]
+    d = np.ones(n)
+    for i in range(n):
+        for j in range(n):
+            term[i, j] = A[i, j]
+    for _ in range(4):
+        for i in range(n):
+            c = 0.0
+            r = 0.0
+            for j in range(n):
+                if j != i:
+                    c += abs(term[j, i])
+                    r += abs(term[i, j])
+            if c == 0.0 or r == 0.0:
+                continue
+            f = 2.0 ** round(0.5 * math.log2(r / c))
+            if f != 1.0:
+                d[i] *= f
+                for j in range(n):
+                    term[j, i] *= f
+                    term[i, j] /= f
+    for i in range(n):
+        for j in range(n):
+            tmp[i, j] = term[i, j]   # B
+    nrm = 0.0
+    for i in range(n):
+        r = 0.0
+        for j in range(n):
+            r += abs(tmp[i, j])
+        nrm = max(nrm, r)
+    nrm *= abs(t)
+    s = 0
+    if nrm > 0.5:
+        s = int(math.ceil(math.log2(nrm / 0.5)))
+    sc = t / (2.0 ** s)
+    B = tmp.copy()
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 1.0 if i == j else 0.0
+            term[i, j] = out[i, j]
+    for q in range(1, 19):
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for l in range(n):
+                    acc += term[i, l] * B[l, j]
+                tmp[i, j] = acc * sc / q
+        small = 0.0
+        for i in range(n):
+            for j in range(n):
+                term[i, j] = tmp[i, j]
+                out[i, j] += tmp[i, j]
+                small = max(small, abs(tmp[i, j]))
+        if small < 1e-18:
+            break
+    for _ in range(s):
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for l in range(n):
+                    acc += out[i, l] * out[l, j]
+                tmp[i, j] = acc
+        for i in range(n):
+            for j in range(n):
+                out[i, j] = tmp[i, j]
+    for i in range(n):
+        for j in range(n):
+            out[i, j] *= d[i] / d[j]
+
+
+@njit(cache=True)
+def _balance(A, B, d):
+    """``B = D^-1 A D`` with ``D = diag(d)`` (powers of two, Osborne's sweeps), and the
+    infinity norm of B."""
+    n = A.shape[0]
+    for i in range(n):
+        d[i] = 1.0
+        for j in range(n):
+            B[i, j] = A[i, j]
+    for _ in range(4):
+        for i in range(n):
+            c = 0.0
+            r = 0.0
+            for j in range(n):
+                if j != i:
+                    c += abs(B[j, i])
+                    r += abs(B[i, j])
+            if c == 0.0 or r == 0.0:
+                continue
+            f = 2.0 ** round(0.5 * math.log2(r / c))
+            if f != 1.0:
+                d[i] *= f
+                for j in range(n):
+                    B[j, i] *= f
+                    B[i, j] /= f
+    nrm = 0.0
+    for i in range(n):
+        r = 0.0
+        for j in range(n):
+            r += abs(B[i, j])
+        nrm = max(nrm, r)
+    return nrm
+
+
+@njit(cache=True)
+def _expv(B, d, nrm, z, t, out, y, term):
+    """``out = expm(A t) z`` for ``A = D B D^-1``: a Taylor series on the vector in pieces
+    with ``||B|| t_piece <= 0.5`` (terms to 1e-17 of the vector; no matrix products)."""
+    n = z.shape[0]
+    p = max(1, int(math.ceil(nrm * t / 0.5)))
+    hs = t / p
+    for i in range(n):
+        y[i] = z[i] / d[i]
+    for _ in range(p):
+        for i in range(n):
+            term[i] = y[i]
+            out[i] = y[i]
+        ref = 0.0
+        for i in range(n):
+            ref = max(ref, abs(y[i]))
+        for q in range(1, 30):
+            big = 0.0
+            for i in range(n):
+                acc = 0.0
+                for j in range(n):
+                    acc += B[i, j] * term[j]
+                out[i] += 0.0  # placeholder to keep the loop shape simple
+                y[i] = acc * hs / q
+                big = max(big, abs(y[i]))
+            for i in range(n):
+                term[i] = y[i]
+                out[i] += y[i]
+            if big <= 1e-17 * ref:
+                break
+        for i in range(n):
+            y[i] = out[i]
+    for i in range(n):
+        out[i] = y[i] * d[i]
+
+
+@njit(cache=True, inline="always")
+def _matvec(P, z, out):
+    n = z.shape[0]
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += P[i, j] * z[j]
+        out[i] = acc
+
+
+@njit(cache=True, inline="always")
+def _dot(w, z):
+    acc = 0.0
+    for i in range(z.shape[0]):
+        acc += w[i] * z[i]
+    return acc
+
+
+@njit(cache=True)
+def _hermite_root(g0, d0, g1, d1, h, start_sign):
+    """Earliest s in (0, h] where the cubic Hermite interpolant of (g0, d0) -> (g1, d1)
+    changes sign from ``start_sign`` (-1 or 1); -1.0 if none."""
+    # p(u) = a + b u + c u^2 + e u^3, u = s / h
+    a = g0
+    b = d0 * h
+    c = 3.0 * (g1 - g0) - (2.0 * d0 + d1) * h
+    e = 2.0 * (g0 - g1) + (d0 + d1) * h
+    n = 16
+    prev = 0.0
+    for i in range(1, n + 1):
+        u = i / n
+        p = a + u * (b + u * (c + u * e))
+        if p * start_sign <= 0.0:
+            lo, hi = prev, u
+            for _ in range(40):  # bisection on the cubic (cheap, exact sign logic)
+                mid = 0.5 * (lo + hi)
+                pm = a + mid * (b + mid * (c + mid * e))
+                if pm * start_sign <= 0.0:
+                    hi = mid
+                else:
+                    lo = mid
+            return hi * h
+        prev = u
+    return -1.0
+
+
+# --------------------------------------------------------------------------- one set
+@njit(cache=True)
+def _system(A, row, on, kb, cb, rigid, two_body, sensor, g, ix):
+    """Fill the augmented system matrix of mode (on, kb, cb) for parameter row ``row``."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            A[i, j] = 0.0
+    ih, it, jf, js, jc = ix[0], ix[1], ix[2], ix[3], n - 1
+    mh = row[_MH]
+    k = row[_K1] * (row[_AK] if kb else 1.0)
+    c = row[_C1] * (row[_AC] if cb else 1.0) * (1.0 - row[_HCS])  # HC: the linear part
+    if not on:
+        k = 0.0
+        c = 0.0
+    A[ih, ih + 1] = 1.0
+    A[ih + 1, jc] = g
+    # contact force F = k (x_h - x_f) + c (v_h - v_f) on the head (-) and the plate (+)
+    A[ih + 1, ih] -= k / mh
+    A[ih + 1, ih + 1] -= c / mh
+    if not rigid:
+        A[ih + 1, jf] += k / mh
+        A[ih + 1, jf + 1] += c / mh
+        mf = row[_MF]
+        A[jf, jf + 1] = 1.0
+        A[jf + 1, ih] += k / mf
+        A[jf + 1, ih + 1] += c / mf
+        A[jf + 1, jf] -= (k + row[_KF]) / mf
+        A[jf + 1, jf + 1] -= (c + row[_CF]) / mf
+    if two_body:
+        mt, kn, cn = row[_MT], row[_KN], row[_CN]
+        A[it, it + 1] = 1.0
+        A[it + 1, jc] = g
+        A[ih + 1, ih] -= kn / mh
+        A[ih + 1, ih + 1] -= cn / mh
+        A[ih + 1, it] += kn / mh
+        A[ih + 1, it + 1] += cn / mh
+        A[it + 1, it] -= kn / mt
+        A[it + 1, it + 1] -= cn / mt
+        A[it + 1, ih] += kn / mt
+        A[it + 1, ih + 1] += cn / mt
+    if sensor and math.isfinite(row[_FC]):
+        w = 2.0 * math.pi * row[_FC]
+        A[js, js + 1] = 1.0
+        A[js + 1, js] -= w * w
+        A[js + 1, js + 1] -= 2.0 * _BUTTER_ZETA * w
+        # input: the plate force (rigid: the contact force)
+        if rigid:
+            A[js + 1, ih] += w * w * k
+            A[js + 1, ih + 1] += w * w * c
+        else:
+            A[js + 1, jf] += w * w * row[_KF]
+            A[js + 1, jf + 1] += w * w * row[_CF]
+
+
+@njit(cache=True, inline="always")
+def _rel(z, rigid, ix):
+    if rigid:
+        return z[ix[0]], z[ix[0] + 1]
+    return z[ix[0]] - z[ix[2]], z[ix[0] + 1] - z[ix[2] + 1]
+
+
+@njit(cache=True)
+def _plate_force(z, row, mode, kb, cb, rigid, sensor, ix, wl, wh):
+    """The (sensor's) plate force of the state in ``mode`` (rigid ground: the contact's)."""
+    if sensor and math.isfinite(row[_FC]):
+        return z[ix[3]]
+    if rigid:
+        if mode == 0:
+            return 0.0
+        if mode == 5:
+            return _dot(wh, z)
+        _law_row(wl, row, kb, cb, rigid, ix)
+        d, dd = _rel(z, rigid, ix)
+        return _dot(wl, z) + _hc_q(row, cb) * d * dd
+    return row[_KF] * z[ix[2]] + row[_CF] * z[ix[2] + 1]
+
+
+@njit(cache=True)
+def _law_row(w, row, kb, cb, rigid, ix):
+    """``w . z`` = the contact law's force on branch (kb, cb) (the row is overwritten)."""
+    for j in range(w.shape[0]):
+        w[j] = 0.0
+    k = row[_K1] * (row[_AK] if kb else 1.0)
+    c = row[_C1] * (row[_AC] if cb else 1.0) * (1.0 - row[_HCS])  # HC: the linear part
+    ih, jf = ix[0], ix[2]
+    w[ih] = k
+    w[ih + 1] = c
+    if not rigid:
+        w[jf] = -k
+        w[jf + 1] = -c
+
+
+@njit(cache=True)
+def _held_row(w, row, rigid, two_body, g, ix):
+    """``w . z`` = the contact force that holds the compression rate constant (the
+    Filippov sliding force on the damping break): ``mu (g + F_neck/m_h + P/m_f)``."""
+    n = w.shape[0]
+    for j in range(n):
+        w[j] = 0.0
+    ih, it, jf = ix[0], ix[1], ix[2]
+    mh = row[_MH]
+    inv = 1.0 / mh + (0.0 if rigid else 1.0 / row[_MF])
+    mu = 1.0 / inv
+    w[n - 1] = mu * g
+    if two_body:
+        kn, cn = row[_KN], row[_CN]
+        w[it] += mu * kn / mh
+        w[it + 1] += mu * cn / mh
+        w[ih] -= mu * kn / mh
+        w[ih + 1] -= mu * cn / mh
+    if not rigid:
+        w[jf] += mu * row[_KF] / row[_MF]
+        w[jf + 1] += mu * row[_CF] / row[_MF]
+
+
+@njit(cache=True)
+def _slide_system(A, row, rigid, two_body, sensor, g, ix, wh):
+    """The sliding mode on ``|delta_dot| = v_bl``: the free system plus the holding force."""
+    _system(A, row, False, False, False, rigid, two_body, sensor, g, ix)
+    _held_row(wh, row, rigid, two_body, g, ix)
+    n = A.shape[0]
+    ih, jf, js = ix[0], ix[2], ix[3]
+    for j in range(n):
+        A[ih + 1, j] -= wh[j] / row[_MH]
+        if not rigid:
+            A[jf + 1, j] += wh[j] / row[_MF]
+        elif sensor and math.isfinite(row[_FC]):
+            w = 2.0 * math.pi * row[_FC]
+            A[js + 1, j] += w * w * wh[j]
+
+
+@njit(cache=True)
+def _events(W, WC, act, row, mode, kb, cb, rigid, clip, two_body, g, ix):
+    """Event functions of the mode (value = W[e] . z + WC[e], rows ``act[e] = 1``).
+
+    0: the contact's state: in contact the force (or, under 'paper', the compression)
+       falling to 0; separated the compression rising through 0; sliding the holding force
+       falling to 0.
+    1: separated and compressed (under 'clip'): the law's force rising through 0;
+       sliding: the holding force rising to the law's force (the contact holds again).
+    2: the stiffness break ``delta = x_bl``; 3, 4: the damping breaks ``delta_dot = +-v_bl``
+       (not while sliding on one).
+    """
+    n = W.shape[1]
+    for i in range(5):
+        act[i] = 0
+        WC[i] = 0.0
+        for j in range(n):
+            W[i, j] = 0.0
+    ih, jf = ix[0], ix[2]
+    if mode == 5:
+        _held_row(W[0], row, rigid, two_body, g, ix)
+        act[0] = 1
+        _held_row(W[1], row, rigid, two_body, g, ix)
+        _law_row(W[4], row, kb, False, rigid, ix)
+        for j in range(n):
+            W[1, j] -= W[4, j]
+            W[4, j] = 0.0
+        act[1] = 1
+    elif mode > 0:
+        if clip:
+            _law_row(W[0], row, kb, cb, rigid, ix)
+        else:
+            W[0, ih] = 1.0
+            if not rigid:
+                W[0, jf] = -1.0
+        act[0] = 1
+    else:
+        W[0, ih] = 1.0
+        if not rigid:
+            W[0, jf] = -1.0
+        act[0] = 1
+        if clip:
+            _law_row(W[1], row, kb, cb, rigid, ix)
+            act[1] = 1
+    if math.isfinite(row[_XBL]):
+        W[2, ih] = 1.0
+        if not rigid:
+            W[2, jf] = -1.0
+        WC[2] = -row[_XBL]
+        act[2] = 1
+    if math.isfinite(row[_VBL]) and mode != 5:
+        for e, sgn in ((3, 1.0), (4, -1.0)):
+            W[e, ih + 1] = 1.0
+            if not rigid:
+                W[e, jf + 1] = -1.0
+            WC[e] = -sgn * row[_VBL]
+            act[e] = 1
+
+
+@njit(cache=True)
+def _value(w, wc, z):
+    return _dot(w, z) + wc
+
+
+@njit(cache=True)
+def _settle(z, row, on, kb, cb, rigid, clip, two_body, g, ix, wl, wh, on_break):
+    """The contact mode consistent with the state after an event (the branch flags are
+    kept by their own events): 0 separated, 1-4 in contact on (kb, cb), 5 sliding on the
+    damping break. ``on_break``: the event was a damping break (the state is on it)."""
+    d, dd = _rel(z, rigid, ix)
+    _law_row(wl, row, kb, cb, rigid, ix)
+    f = _dot(wl, z) + _hc_q(row, cb) * d * dd
+    tol = 1e-9 * (abs(row[_K1] * d) + abs(row[_C1] * dd)) + 1e-12
+    if clip:
+        contact = d > -1e-15 and f > -tol if on else (d > 0.0 and f > tol)
+    else:
+        contact = d > 0.0 or (d > -1e-15 and dd > 0.0)
+    if clip and math.isfinite(row[_VBL]) and row[_AC] > 1.0 and d > 0.0 and row[_HCS] == 0.0:
+        # on the damping break with the high-damping side tensile: Filippov sliding if
+        # the holding force lies between 0 and the low-damping side's force
+        if on_break:
+            _held_row(wh, row, rigid, two_body, g, ix)
+            fh = _dot(wh, z)
+            _law_row(wl, row, kb, False, rigid, ix)
+            f1 = _dot(wl, z)
+            _law_row(wl, row, kb, True, rigid, ix)
+            f2 = _dot(wl, z)
+            if f2 < 0.0 and 0.0 < fh < f1:
+                return 5
+    if not contact:
+        return 0
+    return 1 + (1 if kb else 0) + (2 if cb else 0)
+
+
+@njit(cache=True)
+def _ensure(mode, A, Phi, have, row, rigid, two_body, sensor, g, ix, h, tmp, term, wh,
+            Bm, dm, nrmv):
+    if have[mode] == 0:
+        if mode == 5:
+            _slide_system(A[mode], row, rigid, two_body, sensor, g, ix, wh)
+        else:
+            kb = mode in (2, 4)
+            cb = mode in (3, 4)
+            _system(A[mode], row, mode > 0, kb, cb, rigid, two_body, sensor, g, ix)
+        _expm(A[mode], h, Phi[mode], tmp, term)
+        nrmv[mode] = _balance(A[mode], Bm[mode], dm[mode])
+        have[mode] = 1
+
+
+@njit(cache=True, inline="always")
+def _hc_q(row, cb):
+    """Coefficient q of the Hunt-Crossley law's nonlinear force ``q delta delta_dot``."""
+    if row[_HCS] == 0.0:
+        return 0.0
+    return row[_C1] * (row[_AC] if cb else 1.0) * row[_HCS] / row[_HCR]
+
+
+@njit(cache=True)
+def _rhs(Am, z, out, q, row, rigid, sensor, ix):
+    """``out = z'`` of a contact mode: the linear system plus the nonlinear force."""
+    _matvec(Am, z, out)
+    if q != 0.0:
+        d, dd = _rel(z, rigid, ix)
+        N = q * d * dd
+        out[ix[0] + 1] -= N / row[_MH]
+        if not rigid:
+            out[ix[2] + 1] += N / row[_MF]
+        elif sensor and math.isfinite(row[_FC]):
+            w = 2.0 * math.pi * row[_FC]
+            out[ix[3] + 1] += w * w * N
+
+
+@njit(cache=True)
+def _rk4(Am, z, tau, out, q, row, rigid, sensor, ix, k1, k2, k3, k4, y):
+    """Classical RK4 over ``tau`` in steps of at most the set's RK4 step."""
+    n = z.shape[0]
+    R = max(1, int(math.ceil(tau / row[_HRK] - 1e-9)))
+    hs = tau / R
+    for i in range(n):
+        out[i] = z[i]
+    for _ in range(R):
+        _rhs(Am, out, k1, q, row, rigid, sensor, ix)
+        for i in range(n):
+            y[i] = out[i] + 0.5 * hs * k1[i]
+        _rhs(Am, y, k2, q, row, rigid, sensor, ix)
+        for i in range(n):
+            y[i] = out[i] + 0.5 * hs * k2[i]
+        _rhs(Am, y, k3, q, row, rigid, sensor, ix)
+        for i in range(n):
+            y[i] = out[i] + hs * k3[i]
+        _rhs(Am, y, k4, q, row, rigid, sensor, ix)
+        for i in range(n):
+            out[i] += hs / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit(cache=True, inline="always")
+def _law_extra(z, dz, q, rigid, ix):
+    """The nonlinear force ``q delta delta_dot`` and its rate, at z with derivative dz."""
+    if q == 0.0:
+        return 0.0, 0.0
+    d, dd = _rel(z, rigid, ix)
+    ddd = dz[ix[0] + 1] - (0.0 if rigid else dz[ix[2] + 1])
+    return q * d * dd, q * (dd * dd + d * ddd)
+
+
+@njit(cache=True)
+def _one(row, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_meas,
+         samples, rec, ix, n):
+    """Sample one parameter set; returns the RSS against ``meas`` (inf if not finite)."""
+    z = np.zeros(n)
+    z1 = np.zeros(n)
+    dz0 = np.zeros(n)
+    dz1 = np.zeros(n)
+    ze = np.zeros(n)
+    z[ix[0] + 1] = row[_V0]
+    if two_body:
+        z[ix[1] + 1] = row[_V0]
+    z[n - 1] = 1.0
+    A = np.zeros((6, n, n))
+    Phi = np.zeros((6, n, n))
+    have = np.zeros(6, np.int64)
+    Bm = np.zeros((6, n, n))
+    dm = np.ones((6, n))
+    nrmv = np.zeros(6)
+    v1 = np.zeros(n)
+    v2 = np.zeros(n)
+    P = np.zeros((n, n))
+    tmp = np.zeros((n, n))
+    term = np.zeros((n, n))
+    W = np.zeros((5, n))
+    WA = np.zeros((5, n))
+    WC = np.zeros(5)
+    act = np.zeros(5, np.int64)
+    wl = np.zeros(n)
+    wh = np.zeros(n)
+    k1 = np.zeros(n)
+    k2 = np.zeros(n)
+    k3 = np.zeros(n)
+    k4 = np.zeros(n)
+    yw = np.zeros(n)
+    h = D / M
+    kb = False
+    cb = abs(row[_V0]) > row[_VBL]
+    mode = 1 + (2 if cb else 0)          # first contact: closing at delta = 0
+    ev_key = -1
+    fresh = True
+    rss = 0.0
+    k0 = 0
+    while k0 < K and t_first + k0 * D < 0.0:  # before contact: the tared plate at rest
+        if rec:
+            samples[k0] = 0.0
+        if have_meas:
+            rss += meas[k0] * meas[k0]
+        k0 += 1
+    if k0 == K:
+        return rss
+    t_target = t_first + k0 * D
+    J = int(math.floor(t_target / h + 1e-9))
+    tau0 = max(t_target - J * h, 0.0)
+    # the march: a partial step tau0, J steps of h to the first sample, then M per sample
+    total = J + (K - k0 - 1) * M
+    step = -1
+    while step < total:
+        _ensure(mode, A, Phi, have, row, rigid, two_body, sensor, g, ix, h, tmp, term, wh,
+                Bm, dm, nrmv)
+        left = tau0 if step < 0 else h
+        full = step >= 0
+        n_ev = 0
+        while left > 0.0:
+            n_ev += 1
+            q_law = _hc_q(row, cb)
+            q = q_law if 1 <= mode <= 4 else 0.0   # the nonlinear force acts in contact
+            if q != 0.0:
+                _rk4(A[mode], z, left, z1, q, row, rigid, sensor, ix, k1, k2, k3, k4, yw)
+            elif full and left == h:
+                _matvec(Phi[mode], z, z1)
+            elif nrmv[mode] * left > 8.0:  # stiff (a fast sensor pole): squaring is cheaper
+                _expm(A[mode], left, P, tmp, term)
+                _matvec(P, z, z1)
+            else:
+                _expv(Bm[mode], dm[mode], nrmv[mode], z, left, z1, v1, v2)
+            if n_ev > 64:  # a pathological chatter: accept the rest of the step
+                for i in range(n):
+                    z[i] = z1[i]
+                break
+            if ev_key != mode * 4 + (2 if kb else 0) + (1 if cb else 0):
+                _events(W, WC, act, row, mode, kb, cb, rigid, clip, two_body, g, ix)
+                ev_key = mode * 4 + (2 if kb else 0) + (1 if cb else 0)
+                for e in range(5):  # the functions' rates: (W A) . z in a linear mode
+                    for j in range(n):
+                        acc = 0.0
+                        for l in range(n):
+                            acc += W[e, l] * A[mode][l, j]
+                        WA[e, j] = acc
+            need_dz = q != 0.0 or (q_law != 0.0 and mode == 0)
+            if need_dz:  # the nonlinear law: rates from the full right-hand side
+                if fresh:
+                    _rhs(A[mode], z, dz0, q, row, rigid, sensor, ix)
+                else:
+                    for i in range(n):
+                        dz0[i] = dz1[i]
+                _rhs(A[mode], z1, dz1, q, row, rigid, sensor, ix)
+                fresh = False
+            d_start, dd_start = _rel(z, rigid, ix)
+            best = -1.0
+            which = -1
+            for e in range(5):
+                if act[e] == 0:
+                    continue
+                g0 = _value(W[e], WC[e], z)
+                g1 = _value(W[e], WC[e], z1)
+                if need_dz:
+                    d0 = _dot(W[e], dz0)
+                    d1 = _dot(W[e], dz1)
+                else:
+                    d0 = _dot(WA[e], z)
+                    d1 = _dot(WA[e], z1)
+                if q_law != 0.0 and clip and ((e == 0 and 1 <= mode <= 4)
+                                              or (e == 1 and mode == 0)):
+                    a0, b0 = _law_extra(z, dz0, q_law, rigid, ix)   # Hunt-Crossley law
+                    a1, b1 = _law_extra(z1, dz1, q_law, rigid, ix)
+                    g0 += a0
+                    d0 += b0
+                    g1 += a1
+                    d1 += b1
+                scale = abs(g0) + abs(g1) + (abs(d0) + abs(d1)) * left + 1e-300
+                if e == 2:  # the branch functions' signs follow the flags (the state
+                    sg = 1.0 if kb else -1.0  # machine), never a value at round-off
+                elif e == 3:
+                    sg = 1.0 if (cb and dd_start > 0.0) else -1.0
+                elif e == 4:
+                    sg = -1.0 if (cb and dd_start < 0.0) else 1.0
+                elif abs(g0) > 1e-12 * scale:
+                    sg = 1.0 if g0 > 0 else -1.0
+                elif d0 != 0.0:
+                    sg = 1.0 if d0 > 0 else -1.0
+                else:
+                    continue
+                if e == 0 and mode > 0 and sg < 0:
+                    best, which = 0.0, 0  # the force turns tensile here: contact ends
+                    break
+                if e == 0 and mode == 0 and sg > 0:
+                    continue  # compressed though separated: function 1 decides
+                if e == 1 and mode == 0:
+                    if d_start <= 0.0:
+                        continue  # the law only matters while compressed
+                    if sg > 0:
+                        best, which = 0.0, 1  # compressed and compressive: in contact
+                        break
+                if e == 1 and mode == 5 and sg > 0:
+                    best, which = 0.0, 1
+                    break
+                if g1 * sg > 0.0 and not (d0 * sg < 0.0 and d1 * sg > 0.0):
+                    continue  # same sign at both ends and no interior dip: no crossing
+                s = _hermite_root(g0, d0, g1, d1, left, sg)
+                if s > 0.0 and (which < 0 or s < best):
+                    best, which = s, e
+            if which < 0:
+                for i in range(n):
+                    z[i] = z1[i]
+                break
+            fresh = True  # an event: the derivative at the next start is recomputed
+            if best > 0.0 and q != 0.0:
+                _rk4(A[mode], z, best, ze, q, row, rigid, sensor, ix, k1, k2, k3, k4, yw)
+                for i in range(n):
+                    z[i] = ze[i]
+            elif best > 0.0:  # the exact state at the event, one Newton correction
+                if nrmv[mode] * best > 8.0:
+                    _expm(A[mode], best, P, tmp, term)
+                    _matvec(P, z, ze)
+                else:
+                    _expv(Bm[mode], dm[mode], nrmv[mode], z, best, ze, v1, v2)
+                _matvec(A[mode], ze, dz1)
+                ge = _value(W[which], WC[which], ze)
+                de = _dot(W[which], dz1)
+                if de != 0.0 and which >= 2:  # 0, 1: the force is continuous there
+                    s2 = best - ge / de
+                    if 0.0 < s2 <= left:
+                        best = s2
+                        if nrmv[mode] * best > 8.0:
+                            _expm(A[mode], best, P, tmp, term)
+                            _matvec(P, z, ze)
+                        else:
+                            _expv(Bm[mode], dm[mode], nrmv[mode], z, best, ze, v1, v2)
+                for i in range(n):
+                    z[i] = ze[i]
+            left -= best
+            if which == 0:
+                if mode == 0:
+                    mode = 1 + (1 if kb else 0) + (2 if cb else 0)
+                else:
+                    if mode == 5:
+                        cb = True       # leaves to the high-damping (separated) side
+                    mode = 0
+            elif which == 1:
+                if mode == 5:
+                    cb = False          # the low-damping side holds again
+                mode = 1 + (1 if kb else 0) + (2 if cb else 0)
+            else:
+                if which == 2:
+                    kb = not kb
+                else:
+                    cb = not cb
+                if mode != 5:
+                    mode = _settle(z, row, mode > 0, kb, cb, rigid, clip, two_body, g, ix,
+                                   wl, wh, which >= 3)
+            _ensure(mode, A, Phi, have, row, rigid, two_body, sensor, g, ix, h, tmp, term,
+                    wh, Bm, dm, nrmv)
+            full = False
+            if left <= 1e-15 * h:
+                break
+        step += 1
+        if step >= J and (step - J) % M == 0:  # a sample instant
+            kk = k0 + (step - J) // M
+            if kk < K:
+                y = _plate_force(z, row, mode, kb, cb, rigid, sensor, ix, wl, wh)
+                if rec:
+                    samples[kk] = y
+                if have_meas:
+                    r = meas[kk] - y
+                    rss += r * r
+    for i in range(n):
+        if not math.isfinite(z[i]):
+            return math.inf
+    return rss if math.isfinite(rss) else math.inf
+
+
+@njit(cache=True, parallel=True)
+def _run_parallel(par, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_meas,
+                  samples, rec, ix, n, rss):
+    # K: samples per set (a set's rows of meas/samples beyond K[j] are not touched)
+    nm = meas.shape[0]
+    for j in prange(par.shape[1]):
+        jm = np.int64(j) % nm
+        js = np.int64(j) if rec else np.int64(0)
+        rss[j] = _one(par[:, j], rigid, two_body, sensor, clip, g, t_first[j], D[j], K[j],
+                      M[j], meas[jm], have_meas, samples[js], rec, ix, n)
+
+
+@njit(cache=True)
+def _run_serial(par, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_meas,
+                samples, rec, ix, n, rss):
+    nm = meas.shape[0]
+    for j in range(par.shape[1]):
+        jm = np.int64(j) % nm
+        js = np.int64(j) if rec else np.int64(0)
+        rss[j] = _one(par[:, j], rigid, two_body, sensor, clip, g, t_first[j], D[j], K[j],
+                      M[j], meas[jm], have_meas, samples[js], rec, ix, n)
+
+
+# --------------------------------------------------------------------------- interface
+@dataclass(frozen=True)
+class SampledResult:
+    """Plate force at the sample instants (N, ``(n_sets, n_samples)``, or None) and the
+    residual sum of squares against the measured samples (N^2, ``(n_sets,)``, or None)."""
+
+    samples: np.ndarray | None
+    rss: np.ndarray | None
+
+
+SERIAL_BELOW = 256
+"""Batches with fewer sets run on one thread (the parallel region's wake-up costs more)."""
+
+
+def _max_mech_omega(par: np.ndarray, *, rigid: bool, two_body: bool) -> np.ndarray:
+    """An upper bound (rad/s) of the mechanical modes' frequencies of every set (Gershgorin
+    on the stiffest contact branch: ``sum_j |K_ij| / M_i``)."""
+    k = np.maximum(par[_K1], np.where(np.isfinite(par[_XBL]), par[_AK] * par[_K1], par[_K1]))
+    c = np.maximum(par[_C1], np.where(np.isfinite(par[_VBL]), par[_AC] * par[_C1], par[_C1]))
+    kn = par[_KN] if two_body else 0.0
+    cn = par[_CN] if two_body else 0.0
+    head = (2 * k + 2 * kn) / par[_MH]
+    headc = (2 * c + 2 * cn) / par[_MH]
+    w2 = head
+    wc = headc
+    if not rigid:
+        w2 = np.maximum(w2, (2 * k + par[_KF]) / par[_MF])
+        wc = np.maximum(wc, (2 * c + par[_CF]) / par[_MF])
+    if two_body:
+        w2 = np.maximum(w2, 2 * kn / par[_MT])
+        wc = np.maximum(wc, 2 * cn / par[_MT])
+    # a damped pair's eigenvalues are bounded by sqrt(w2) + the damping rate
+    return np.sqrt(w2) + wc
+
+
+def sample_batch(params: Mapping[str, Any], /, *, sample_times, body: str = "linear",
+                 surface: str = "plate", two_body: bool = False, sensor: bool = False,
+                 contact: str = "kelvin_voigt", damper: str = "clip",
+                 measured=None, return_samples: bool = False, g: float = 9.81,
+                 n_valid=None) -> SampledResult:
+    """The models' plate force at evenly spaced sample instants, exactly.
+
+    Parameters
+    ----------
+    params : mapping of str to scalar or 1-D array
+        As :func:`pipeline.model.kernel.simulate_batch` (SI; broadcast to n_sets).
+    sample_times : array, keyword-only
+        ``(n_samples,)`` shared or ``(n_sets, n_samples)`` per-set instants relative to
+        first contact (s), evenly spaced in each row (spacing > 0); instants before 0 give 0
+        (the tared plate at rest).
+    body, surface, two_body, sensor, damper, g
+        As the kernel's (``body``: 'linear' or 'bilinear'; ``surface``: 'plate' or
+        'rigid'; ``damper``: 'clip' or 'paper'; g in m/s^2).
+    contact : str
+        'kelvin_voigt' or 'hunt_crossley' (needs ``hc_delta_ref`` in m; ``hc_blend``
+        in [0, 1], default 1, as the kernel's).
+    measured : array, optional
+        ``(n_samples,)`` or ``(n_sets, n_samples)`` measured plate force (N): gives ``rss``.
+    return_samples : bool
+    n_valid : array of int, optional
+        ``(n_sets,)``: only the first ``n_valid[j]`` instants of row j are sampled (and
+        enter the RSS); the rest of the row is padding (several trials of different
+        lengths in one call).
+
+    Returns
+    -------
+    SampledResult
+
+    Raises
+    ------
+    ModelError
+        For unknown options, invalid parameter values, or sample instants that are not
+        finite and evenly spaced.
+    TypeError
+        For unknown parameter names.
+    """
+    if contact not in ("kelvin_voigt", "hunt_crossley"):
+        raise ModelError(f"contact must be 'kelvin_voigt' or 'hunt_crossley', got "
+                         f"{contact!r}", field="contact")
+    hunt = contact == "hunt_crossley"
+    if body not in ("linear", "bilinear"):
+        raise ModelError(f"body must be 'linear' or 'bilinear', got {body!r}", field="body")
+    if surface not in ("plate", "rigid"):
+        raise ModelError(f"surface must be 'plate' or 'rigid', got {surface!r}", field="surface")
+    if damper not in ("clip", "paper"):
+        raise ModelError(f"damper must be 'clip' or 'paper', got {damper!r}", field="damper")
+    rigid = surface == "rigid"
+    unknown = set(params) - set(PARAMS)
+    if not hunt:
+        unknown |= set(params) & {"hc_delta_ref", "hc_blend"}
+    if unknown:
+        raise TypeError(f"unknown parameter(s) {sorted(unknown)}; expected some of "
+                        f"{sorted(PARAMS)}")
+    needed = {"mass", "stiffness", "damping", "impact_velocity"}
+    if not rigid:
+        needed |= {"surface_mass", "surface_stiffness", "surface_damping"}
+    if sensor:
+        needed.add("sensor_cutoff_hz")
+    if two_body:
+        needed |= {"torso_mass", "neck_stiffness"}
+    if hunt:
+        needed.add("hc_delta_ref")
+    missing = needed - set(params)
+    if missing:
+        raise ModelError(f"missing parameter(s) {sorted(missing)}", field=sorted(missing)[0])
+    arrs = {k: np.atleast_1d(np.asarray(v, float)) for k, v in params.items()}
+    n_sets = int(np.broadcast(*arrs.values()).shape[0]) if arrs else 1
+    st = np.asarray(sample_times, float)
+    if st.ndim == 1:
+        st = st[None, :]
+    if st.ndim == 2 and n_sets == 1:
+        n_sets = st.shape[0]
+    if st.ndim != 2 or st.shape[1] == 0 or st.shape[0] not in (1, n_sets):
+        raise ModelError(f"sample_times must have shape (n,) or ({n_sets}, n), got "
+                         f"{np.shape(sample_times)}", field="sample_times")
+    n_sets = max(n_sets, st.shape[0])
+    par = np.empty((len(_FIELDS), n_sets))
+    for i, name in enumerate(_FIELDS[:-1]):
+        v = arrs.get(name, PARAMS[name] if PARAMS[name] is not None else 0.0)
+        par[i] = np.broadcast_to(np.asarray(v, float), (n_sets,))
+    if not hunt:
+        par[_HCS] = 0.0
+        par[_HCR] = 1.0
+    with np.errstate(divide="ignore"):
+        w_s = np.where(np.isfinite(par[_FC]) & sensor, 2 * np.pi * par[_FC], 0.0)
+        par[_HRK] = np.minimum(RK4_STEP_S, np.where(w_s > 0, 0.05 / np.maximum(w_s, 1e-300),
+                                                    np.inf))
+    if body == "linear":
+        par[_XBL] = math.inf
+        par[_VBL] = math.inf
+    _check(par, rigid=rigid, two_body=two_body, sensor=sensor, body=body, hunt=hunt)
+    st = np.broadcast_to(st, (n_sets, st.shape[1]))
+    K = st.shape[1]
+    if not np.all(np.isfinite(st)):
+        raise ModelError("sample_times must be finite seconds", field="sample_times")
+    nk = np.full(n_sets, K, np.int64) if n_valid is None else np.broadcast_to(
+        np.asarray(n_valid, np.int64), (n_sets,)).copy()
+    if np.any(nk < 1) or np.any(nk > K):
+        raise ModelError(f"n_valid must be in [1, {K}]", field="n_valid")
+    if K > 1:
+        D = st[:, 1] - st[:, 0]
+        valid = np.arange(K - 1)[None, :] < (nk - 1)[:, None]
+        dev = np.where(valid, np.abs(np.diff(st, axis=1) - D[:, None]), 0.0)
+        if np.any(D <= 0) or np.any(dev > 1e-9 * np.maximum(D, 1e-12)[:, None] + 1e-15):
+            raise ModelError("sample_times must be evenly spaced and ascending in each row",
+                             field="sample_times")
+    else:
+        D = np.full(n_sets, max(float(np.max(st)), 1e-4) if np.max(st) > 0 else 1e-4)
+    omega = _max_mech_omega(par, rigid=rigid, two_body=two_body)
+    M = np.maximum(1, np.ceil(D * omega / MAX_TURN)).astype(np.int64)
+    have_meas = measured is not None
+    if have_meas:
+        meas = np.asarray(measured, float)
+        if meas.ndim == 1:
+            meas = meas[None, :]
+        if meas.ndim != 2 or meas.shape[1] != K or meas.shape[0] not in (1, n_sets):
+            raise ModelError(f"measured must have shape ({K},) or ({n_sets}, {K}), got "
+                             f"{np.shape(measured)}", field="measured")
+        if not np.all(np.isfinite(meas)):
+            raise ModelError("measured contains non-finite values", field="measured")
+        meas = np.ascontiguousarray(meas)
+    else:
+        meas = np.zeros((1, K))
+    samples = np.zeros((n_sets, K)) if return_samples else np.zeros((1, K))
+    ix = np.zeros(4, np.int64)
+    nxt = 2
+    ix[1] = -1
+    if two_body:
+        ix[1] = nxt
+        nxt += 2
+    ix[2] = -1
+    if not rigid:
+        ix[2] = nxt
+        nxt += 2
+    ix[3] = -1
+    if sensor:
+        ix[3] = nxt
+        nxt += 2
+    n = nxt + 1
+    rss = np.empty(n_sets)
+    run = _run_serial if n_sets < SERIAL_BELOW else _run_parallel
+    run(np.ascontiguousarray(par), rigid, bool(two_body), bool(sensor), damper == "clip",
+        float(g), np.ascontiguousarray(st[:, 0]), np.ascontiguousarray(D), nk, M, meas,
+        have_meas, samples, bool(return_samples), ix, n, rss)
+    return SampledResult(samples=samples if return_samples else None,
+                         rss=rss if have_meas else None)
+
+
+def _check(par: np.ndarray, *, rigid: bool, two_body: bool, sensor: bool, body: str,
+           hunt: bool) -> None:
+    def bad(row: int, ok: np.ndarray, name: str, what: str) -> None:
+        if not np.all(ok):
+            j = int(np.argmin(ok))
+            raise ModelError(f"{name} must be {what}, got {par[row, j]!r} (set {j})", field=name)
+
+    fin = np.isfinite
+    bad(_MH, fin(par[_MH]) & (par[_MH] > 0), "mass", "a positive finite number (kg)")
+    bad(_K1, fin(par[_K1]) & (par[_K1] > 0), "stiffness", "a positive finite number (N/m)")
+    bad(_C1, fin(par[_C1]) & (par[_C1] >= 0), "damping", "a finite number >= 0 (N*s/m)")
+    bad(_V0, fin(par[_V0]) & (par[_V0] > 0), "impact_velocity", "a positive finite number (m/s)")
+    if not rigid:
+        bad(_MF, fin(par[_MF]) & (par[_MF] > 0), "surface_mass", "a positive finite number (kg)")
+        bad(_KF, fin(par[_KF]) & (par[_KF] > 0), "surface_stiffness",
+            "a positive finite number (N/m)")
+        bad(_CF, fin(par[_CF]) & (par[_CF] >= 0), "surface_damping",
+            "a finite number >= 0 (N*s/m)")
+    if body == "bilinear":
+        bad(_XBL, par[_XBL] > 0, "x_bl", "a positive number (m; inf disables)")
+        bad(_VBL, par[_VBL] > 0, "v_bl", "a positive number (m/s; inf disables)")
+        bad(_AK, fin(par[_AK]) & (par[_AK] > 0), "alpha_k", "a positive finite number")
+        bad(_AC, fin(par[_AC]) & (par[_AC] >= 0), "alpha_c", "a finite number >= 0")
+    if sensor:
+        bad(_FC, (par[_FC] > 0), "sensor_cutoff_hz", "a positive number (Hz; inf: ideal)")
+    if hunt:
+        bad(_HCR, fin(par[_HCR]) & (par[_HCR] > 0), "hc_delta_ref",
+            "a positive finite number (m)")
+        bad(_HCS, fin(par[_HCS]) & (par[_HCS] >= 0) & (par[_HCS] <= 1), "hc_blend",
+            "a finite number in [0, 1]")
+    if two_body:
+        bad(_MT, fin(par[_MT]) & (par[_MT] > 0), "torso_mass", "a positive finite number (kg)")
+        bad(_KN, fin(par[_KN]) & (par[_KN] > 0), "neck_stiffness",
+            "a positive finite number (N/m)")
+        bad(_CN, fin(par[_CN]) & (par[_CN] >= 0), "neck_damping", "a finite number >= 0 (N*s/m)")

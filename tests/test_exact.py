@@ -1,0 +1,266 @@
+"""The exact sampler (pipeline.model.exact) against independent truth.
+
+* Linear contact models against an independent high-accuracy solver written here from the
+  model's definitions (scipy DOP853 at rtol 1e-12 with located contact events).
+* The paper's parameter ranges: the exact plate force is the limit of the batched Newmark
+  kernel as its step goes to 0 (linear bodies: second order; bilinear: first order, the
+  kernel switches one step late), within 0.1 of the generator's 0.25 N noise floor.
+* Hunt-Crossley contact (RK4 in contact) equals the kernel's converged (Richardson) force.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy.integrate import solve_ivp
+
+from pipeline.errors import ModelError
+from pipeline.model import exact, kernel
+
+G = 9.81
+NOISE_N = 0.25            # the generator's Fz noise sd
+BOUND_N = 0.1 * NOISE_N   # issue 16: model error within 0.1 of the noise floor
+T = np.arange(-2, 26) * 1e-3 + 0.37e-3   # 1 kHz samples, a sub-sample impact
+
+
+def _kc(m, f, z):
+    k = m * (2 * math.pi * f) ** 2
+    return k, 2 * z * math.sqrt(k * m)
+
+
+def _reference(p, t, *, rigid=False, sensor_hz=None, torso=None):
+    """Plate force of the linear (Kelvin-Voigt, clip) model by DOP853 with events."""
+    m, k, c, v0 = p["mass"], p["stiffness"], p["damping"], p["impact_velocity"]
+    mf = p.get("surface_mass", 1.0)
+    kf = p.get("surface_stiffness", 0.0)
+    cf = p.get("surface_damping", 0.0)
+    mt, kn, cn = torso if torso else (1.0, 0.0, 0.0)
+    wc = 2 * math.pi * sensor_hz if sensor_hz else 0.0
+
+    def force(y, on):
+        d = y[0] - (0.0 if rigid else y[4])
+        dd = y[1] - (0.0 if rigid else y[5])
+        return (k * d + c * dd) if on else 0.0
+
+    def plate(y, on):
+        return force(y, on) if rigid else kf * y[4] + cf * y[5]
+
+    def rhs(_, y, on):
+        F = force(y, on)
+        Fn = kn * (y[2] - y[0]) + cn * (y[3] - y[1]) if torso else 0.0
+        a_f = 0.0 if rigid else (F - kf * y[4] - cf * y[5]) / mf
+        dy = [y[1], G - F / m + Fn / m, y[3], G - Fn / mt if torso else 0.0, y[5], a_f,
+              y[7], wc * wc * (plate(y, on) - y[6]) - math.sqrt(2) * wc * y[7]]
+        if not rigid:
+            pass
+        else:
+            dy[4] = dy[5] = 0.0
+        return dy
+
+    y = np.zeros(8)
+    y[1] = v0
+    if torso:
+        y[3] = v0
+    t0, on, segs = 0.0, True, []
+    t_end = float(t[-1]) + 1e-6
+    while t0 < t_end:
+        if on:
+            ev = lambda _, y, on: force(y, True)          # noqa: E731
+            ev.direction = -1
+        else:
+            ev = lambda _, y, on: y[0] - (0.0 if rigid else y[4])   # noqa: E731
+            ev.direction = 1
+        ev.terminal = True
+        sol = solve_ivp(rhs, (t0, t_end), y, method="DOP853", rtol=1e-12, atol=1e-14,
+                        args=(on,), events=ev, dense_output=True, max_step=2e-5)
+        segs.append((t0, sol.t[-1], sol.sol, on))
+        t0, y = sol.t[-1], sol.y[:, -1].copy()
+        if sol.status == 1:
+            on = not on
+            t0 += 1e-12
+    out = np.zeros(t.size)
+    for i, ti in enumerate(t):
+        if ti < 0:
+            continue
+        for a, b, s, o in segs:
+            if a <= ti <= b + 1e-12:
+                yy = s(min(ti, b))
+                out[i] = yy[6] if sensor_hz else plate(yy, o)
+                break
+    return out
+
+
+def _plate(m=0.21, f=70.0, z=0.25, *, mf=17.25, ff=350.0, zf=0.05, h=0.5):
+    k, c = _kc(m, f, z)
+    kf, cf = _kc(mf, ff, zf)
+    return dict(mass=m, stiffness=k, damping=c, impact_velocity=math.sqrt(2 * G * h),
+                surface_mass=mf, surface_stiffness=kf, surface_damping=cf)
+
+
+@pytest.mark.parametrize("case", ["plate", "rigid", "two_body", "sensor", "issue16"])
+def test_linear_models_equal_an_independent_solver(case):
+    kw, ref_kw = {}, {}
+    p = _plate()
+    if case == "rigid":
+        p = {k: v for k, v in p.items() if not k.startswith("surface")}
+        kw, ref_kw = {"surface": "rigid"}, {"rigid": True}
+    elif case == "two_body":
+        kn, cn = _kc(0.12, 35.0, 0.15)
+        p.update(torso_mass=0.12, neck_stiffness=kn, neck_damping=cn)
+        kw, ref_kw = {"two_body": True}, {"torso": (0.12, kn, cn)}
+    elif case == "sensor":
+        p["sensor_cutoff_hz"] = 300.0
+        kw, ref_kw = {"sensor": True}, {"sensor_hz": 300.0}
+    elif case == "issue16":  # the issue's child: 0.1 kg, 150 Hz, 5 %, 1.1 m, datasheet plate
+        p = _plate(0.1, 150.0, 0.05, mf=15.0, ff=370.0, zf=0.01, h=1.1)
+    got = exact.sample_batch(p, sample_times=T, return_samples=True, **kw).samples[0]
+    ref = _reference(p, T, **ref_kw)
+    # measured agreement ~1e-6 N; the bound is issue 16's 0.1 x noise
+    assert_allclose(got, ref, rtol=0, atol=1e-3)
+    assert np.max(np.abs(got - ref)) < BOUND_N
+
+
+def test_the_issue16_case_shows_the_newmark_error_it_removes():
+    p = _plate(0.1, 150.0, 0.05, mf=15.0, ff=370.0, zf=0.01, h=1.1)
+    t = T[T >= 0]
+    ex = exact.sample_batch(p, sample_times=t, return_samples=True).samples[0]
+    errs = []
+    for dt in (1e-5, 5e-6, 2.5e-6):
+        y = kernel.simulate_batch(p, dt=dt, duration=0.03, sample_times=t,
+                                  return_samples=True).samples[0]
+        errs.append(float(np.sqrt(np.mean((y - ex) ** 2))))
+    assert errs[0] > 0.1               # the issue: 0.23 N rms at 1e-5
+    # Newmark converges to the exact solution at second order
+    assert_allclose(errs[0] / errs[1], 4.0, rtol=0.15)
+    assert_allclose(errs[1] / errs[2], 4.0, rtol=0.15)
+
+
+def _paper_sets(n, *, seed, bilinear):
+    rng = np.random.default_rng(seed)
+    dummy = 0.35
+    out = []
+    plates = [(17.25, 350.0, 0.05), (15.0, 370.0, 0.01), (30.0, 200.0, 0.03)]
+    for i in range(n):
+        m = dummy * rng.uniform(0.25, 1.0)
+        f = math.exp(rng.uniform(math.log(5.0), math.log(200.0)))
+        z = rng.uniform(0.01, 0.7)
+        mf, ff, zf = plates[i % 3]
+        p = _plate(m, f, z, mf=mf, ff=ff, zf=zf, h=rng.uniform(0.1, 1.1))
+        if bilinear:
+            # break points as fractions of the linear model's scales (as identify does)
+            v0 = p["impact_velocity"]
+            x_max = v0 / (2 * math.pi * f)
+            p.update(x_bl=rng.uniform(0.25, 0.75) * x_max, v_bl=rng.uniform(0.25, 0.75) * v0,
+                     alpha_k=math.exp(rng.uniform(math.log(0.25), math.log(5.0))),
+                     alpha_c=math.exp(rng.uniform(math.log(0.25), math.log(5.0))))
+        out.append(p)
+    return {k: np.array([p[k] for p in out]) for k in out[0]}
+
+
+def test_linear_paper_ranges_are_the_kernels_limit():
+    P = _paper_sets(24, seed=3, bilinear=False)
+    t = T[T >= 0]
+    ex = exact.sample_batch(P, sample_times=t, return_samples=True).samples
+    fine = kernel.simulate_batch(P, dt=5e-7, duration=0.03, sample_times=t,
+                                 return_samples=True).samples
+    coarse = kernel.simulate_batch(P, dt=1e-6, duration=0.03, sample_times=t,
+                                   return_samples=True).samples
+    e_fine = np.max(np.abs(fine - ex), axis=1)
+    e_coarse = np.max(np.abs(coarse - ex), axis=1)
+    assert np.all(e_fine < BOUND_N / 4)
+    # second order: halving the step quarters the distance to the exact solution
+    big = e_coarse > 1e-4
+    assert_allclose(e_coarse[big] / e_fine[big], 4.0, rtol=0.25)
+
+
+def test_bilinear_paper_ranges_are_the_kernels_limit():
+    P = _paper_sets(24, seed=5, bilinear=True)
+    t = T[T >= 0]
+    ex = exact.sample_batch(P, sample_times=t, return_samples=True,
+                            body="bilinear").samples
+    errs = []
+    for dt in (2e-6, 2.5e-7, 3.125e-8):
+        y = kernel.simulate_batch(P, body="bilinear", dt=dt, duration=0.03, sample_times=t,
+                                  return_samples=True).samples
+        errs.append(np.max(np.abs(y - ex), axis=1))
+    e1, e2, e3 = errs
+    # The kernel switches branches one step late (first order); its distance to the exact
+    # solution falls with the step (measured 5-13x per 8x, erratic with the switch's phase
+    # in the step). Where the switch makes the
+    # force jump hard (stiff children, alpha far from 1) the kernel needs steps far below
+    # 1e-6 s to come within the noise: up to 26 N off at 2 us in this draw, which is the
+    # case for exact event location.
+    moved = e1 > 0.02
+    assert moved.sum() >= 10
+    assert np.all(e3[moved] < e1[moved] / 8), (e1, e3)
+    assert np.median(e2[moved] / e3[moved]) > 4.0
+    assert np.all(e3 < NOISE_N), e3.max()
+
+
+def test_padded_rows_equal_separate_calls():
+    p = _plate()
+    t1 = np.arange(20) * 1e-3 + 0.2e-3
+    t2 = np.arange(25) * 1e-3 + 0.7e-3
+    meas1 = np.linspace(0, 100, 20)
+    meas2 = np.linspace(0, 50, 25)
+    st = np.vstack([np.concatenate([t1, t1[-1] + 1e-3 * np.arange(1, 6)]), t2])
+    meas = np.vstack([np.concatenate([meas1, np.zeros(5)]), meas2])
+    both = exact.sample_batch(p, sample_times=st, measured=meas, n_valid=[20, 25]).rss
+    a = exact.sample_batch(p, sample_times=t1, measured=meas1).rss[0]
+    b = exact.sample_batch(p, sample_times=t2, measured=meas2).rss[0]
+    assert_allclose(both, [a, b], rtol=1e-12)
+
+
+def test_parallel_and_serial_paths_agree():
+    P = _paper_sets(300, seed=11, bilinear=True)
+    t = T[T >= 0]
+    big = exact.sample_batch(P, sample_times=t, return_samples=True, body="bilinear").samples
+    small = np.vstack([exact.sample_batch({k: v[i:i + 50] for k, v in P.items()},
+                                          sample_times=t, return_samples=True,
+                                          body="bilinear").samples
+                       for i in range(0, 300, 50)])
+    assert_allclose(big, small, rtol=0, atol=1e-12)
+
+
+def test_refusals_name_what_was_expected():
+    p = _plate()
+    with pytest.raises(ModelError, match="contact must be 'kelvin_voigt' or 'hunt_crossley'"):
+        exact.sample_batch(p, sample_times=T, contact="hertz")
+    with pytest.raises(ModelError, match="missing parameter.*hc_delta_ref"):
+        exact.sample_batch(p, sample_times=T, contact="hunt_crossley")
+    with pytest.raises(ModelError, match=r"hc_blend must be a finite number in \[0, 1\]"):
+        exact.sample_batch({**p, "hc_delta_ref": 1e-3, "hc_blend": 1.5}, sample_times=T,
+                           contact="hunt_crossley")
+    with pytest.raises(ModelError, match="evenly spaced"):
+        exact.sample_batch(p, sample_times=[0.0, 1e-3, 3e-3])
+    with pytest.raises(TypeError, match="unknown parameter"):
+        exact.sample_batch({**p, "masss": 1.0}, sample_times=T)
+    with pytest.raises(ModelError, match="missing parameter.*surface_mass"):
+        exact.sample_batch({k: v for k, v in p.items() if k != "surface_mass"},
+                           sample_times=T)
+    with pytest.raises(ModelError, match="mass must be a positive finite number"):
+        exact.sample_batch({**p, "mass": -1.0}, sample_times=T)
+    with pytest.raises(ModelError, match=r"measured must have shape \(28,\)"):
+        exact.sample_batch(p, sample_times=T, measured=np.zeros(3))
+
+
+def test_hunt_crossley_equals_the_converged_kernel():
+    P = _paper_sets(12, seed=7, bilinear=False)
+    P["hc_delta_ref"] = 0.5 * P["impact_velocity"] / (2 * math.pi * 70.0)
+    P["hc_blend"] = np.linspace(0.0, 1.0, P["mass"].size)
+    t = T[T >= 0]
+    ex = exact.sample_batch(P, sample_times=t, return_samples=True,
+                            contact="hunt_crossley").samples
+    kw = dict(contact="hunt_crossley", duration=0.03, sample_times=t, return_samples=True)
+    y = kernel.simulate_batch(P, dt=5e-7, **kw).samples
+    y2 = kernel.simulate_batch(P, dt=2.5e-7, **kw).samples
+    conv = y2 + (y2 - y) / 3          # Richardson: the kernel is second order
+    assert np.max(np.abs(ex - conv)) < BOUND_N / 5
+    # hc_blend = 0 is the Kelvin-Voigt model, exactly
+    kv = exact.sample_batch({k: v[:1] for k, v in P.items()
+                             if k not in ("hc_delta_ref", "hc_blend")},
+                            sample_times=t, return_samples=True).samples
+    assert_allclose(ex[:1], kv, rtol=0, atol=1e-12)
