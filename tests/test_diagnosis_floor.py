@@ -194,7 +194,7 @@ def test_confidence_errors_and_the_kinematic_confidence():
 
 
 # --------------------------------------------------------------------------- unexplained
-def _trials(rng, *, tension=0.0):
+def _trials(rng, *, tension=0.0, scatter=0.5):
     """Held-out trials of an exact model curve at sub-sample impact offsets, scatter and
     noise; ``tension`` N pulls the measured force down after D (an adhesive contact)."""
     trials, preds = [], []
@@ -203,7 +203,7 @@ def _trials(rng, *, tension=0.0):
             phi = rng.uniform(0, 1 / RATE)
             t = (np.arange(-3, 26) / RATE) - phi
             curve = np.where((t > 0) & (t < 0.012), 150 * h * np.sin(np.pi * t / 0.012), 0.0)
-            meas = curve + 0.5 * rng.standard_normal() * np.where(curve > 0, curve / 50, 0) \
+            meas = curve + scatter * rng.standard_normal() * np.where(curve > 0, curve / 50, 0) \
                 + SIGMA * rng.standard_normal(t.size)
             meas = meas - tension * ((t > 0.012) & (t < 0.02))
             trials.append(dg.TrialData(f"T{h}_{j}", f"T{h}", h, t, meas, 0.0, 0.006, 0.012,
@@ -230,6 +230,15 @@ def test_unexplained_statement_is_set_for_a_structured_gap_only():
     prob = _problem(trials)
     fl = dg.heldout_floor(prob, preds, settings=ST)
     assert not fl.exceeds
+    # repetition scatter: above the white noise, within the floor -> the weaker statement
+    un0 = dg.unexplained_gap(prob, FIT, preds, fl, [], settings=ST)
+    assert un0["level"] == "within_floor"
+    assert "within the held-out gap floor" in un0["statement"]
+    assert "it is not attributed to any effect" in un0["statement"]
+    # white noise only: nothing to state
+    trials, preds = _trials(rng, scatter=0.0)
+    prob = _problem(trials)
+    fl = dg.heldout_floor(prob, preds, settings=ST)
     assert dg.unexplained_gap(prob, FIT, preds, fl, [], settings=ST) is None
     trials, preds = _trials(rng, tension=1.5)
     prob = _problem(trials)
@@ -237,6 +246,7 @@ def test_unexplained_statement_is_set_for_a_structured_gap_only():
     un = dg.unexplained_gap(prob, FIT, preds, fl, ["two_body"], settings=ST)
     assert un is not None
     assert un["statement"].startswith("a structured gap remains")
+    assert un["level"] == "beyond_floor"
     assert "the named effects (two_body) explain only part of the gap" in un["statement"]
     assert "tension the model lacks" in un["statement"]
     assert un["phase"] == "plate_oscillation"

@@ -1365,14 +1365,33 @@ def unexplained_gap(prob: Problem, model: Fit, preds: Sequence[np.ndarray],
                     settings: Settings) -> dict[str, Any] | None:
     """The unexplained-gap statement of the final model, or None.
 
-    Set when the final model's held-out gap still exceeds the calibrated floor (rule 1,
-    :attr:`pipeline.model.residuals.GapFloor.exceeds`): a structured gap remains. Where
-    it lies is :func:`locate` on the final model's held-out residuals (dominant phase and
-    band) and the floor's per-height structured part (the height where the part shared
-    by the repetitions is largest); its signature is
-    :func:`pipeline.model.residuals.residual_signature`.
+    Two levels (``level``):
+
+    * ``"beyond_floor"``: the final model's held-out gap still exceeds the calibrated floor
+      (rule 1, :attr:`pipeline.model.residuals.GapFloor.exceeds`): a structured gap
+      remains that the repetitions share.
+    * ``"within_floor"``: the gap is within that floor but still above the white-noise
+      floor (:func:`pipeline.model.residuals.gap_exceeds_noise`, the same ``z``). The floor
+      counts as repetition scatter whatever does not repeat sample by sample at the
+      plate's rate: content whose phase at the samples changes with each trial's
+      sub-sample impact instant (near or above the Nyquist frequency, e.g. a plate mode
+      aliased at 1 kHz) lands there with the body's repetition scatter, so a gap many times
+      the noise that the floor "explains" is stated too, as not attributed to any effect.
+
+    None when the gap is within the white-noise floor. Where it lies is :func:`locate` on
+    the final model's held-out residuals (dominant phase and band) and the floor's
+    per-height structured part (the height where the part shared by the repetitions is
+    largest); its signature is :func:`pipeline.model.residuals.residual_signature`.
     """
-    if not floor.exceeds:
+    masks = eval_masks(prob.heldout, settings)
+    resid = [(tr.measured - p)[m] for tr, p, m in zip(prob.heldout, preds, masks)]
+    sse = float(sum(np.sum(r ** 2) for r in resid))
+    n = int(sum(r.size for r in resid))
+    if floor.exceeds:
+        level = "beyond_floor"
+    elif res.gap_exceeds_noise(sse, n, noise=prob.noise, z=settings.z):
+        level = "within_floor"
+    else:
         return None
     loc = locate(prob.heldout, preds, settings=settings,
                  bands=model_bands(model, prob.ctx, settings), noise=prob.noise)
@@ -1380,10 +1399,7 @@ def unexplained_gap(prob: Problem, model: Fit, preds: Sequence[np.ndarray],
     bd = max(loc["band"], key=loc["band"].get)
     per_h = floor.summary()["per_height"]
     hk = max(per_h, key=lambda k: per_h[k]["structured_rms_n"] or 0.0)
-    masks = eval_masks(prob.heldout, settings)
-    sig = res.residual_signature([(tr.measured - p)[m] for tr, p, m in
-                                  zip(prob.heldout, preds, masks)],
-                                 [tr.t[m] for tr, m in zip(prob.heldout, masks)],
+    sig = res.residual_signature(resid, [tr.t[m] for tr, m in zip(prob.heldout, masks)],
                                  [(tr.t_A, tr.t_B, tr.t_D) for tr in prob.heldout],
                                  rate=settings.rate, sigma=prob.noise.sigma, z=settings.z)
     gap = loc["rms_N"]
@@ -1393,11 +1409,20 @@ def unexplained_gap(prob: Problem, model: Fit, preds: Sequence[np.ndarray],
                "none": ""}[sig["sign_after_D"]]
     who = ("the named effects (" + ", ".join(effects) + ") explain only part of the gap"
            if effects else "no registered effect explains it")
-    statement = (f"a structured gap remains: {gap:.3g} N rms on the held-out trials against a "
-                 f"floor of {floor.rms:.3g} N ({ratio:.2f} x), mostly in {ph} and the {bd} "
-                 f"band, largest at {per_h[hk]['height_m']:g} m; dominant frequency "
-                 f"{sig['dominant_hz']:.0f} Hz{after_d}; {who}")
-    return {"statement": statement, "phase": ph, "phase_share": loc["phase"][ph],
+    where = (f"mostly in {ph} and the {bd} band, largest at {per_h[hk]['height_m']:g} m; "
+             f"dominant frequency {sig['dominant_hz']:.0f} Hz{after_d}")
+    if level == "beyond_floor":
+        statement = (f"a structured gap remains: {gap:.3g} N rms on the held-out trials "
+                     f"against a floor of {floor.rms:.3g} N ({ratio:.2f} x), {where}; {who}")
+    else:
+        statement = (f"a gap remains that no named effect removes: {gap:.3g} N rms, "
+                     f"{gap / prob.noise.sigma:.0f} x the noise floor {prob.noise.sigma:.3g} "
+                     f"N, within the held-out gap floor {floor.rms:.3g} N (what repeats "
+                     f"only up to the repetitions' scatter or the sub-sample impact "
+                     f"instant), {where}; "
+                     + ("the named effects (" + ", ".join(effects) + ") explain only part "
+                        "of it" if effects else "it is not attributed to any effect"))
+    return {"statement": statement, "level": level, "phase": ph, "phase_share": loc["phase"][ph],
             "band": bd, "band_share": loc["band"][bd], "height_m": per_h[hk]["height_m"],
             "gap_rms_n": gap, "floor_rms_n": floor.rms, "ratio": ratio,
             "structured_rms_n": floor.summary()["structured_rms_n"],

@@ -535,6 +535,7 @@ def summarize(results: Sequence[Mapping[str, Any]], /, *, effects: Sequence[str]
         "unregistered": {"n": len(unreg), "sessions": [
             {"effect": r["injected"], "seed": r["seed"], "named": r["named"],
              "unexplained": bool(r.get("unexplained")),
+             "level": (r.get("unexplained") or {}).get("level"),
              "statement": (r.get("unexplained") or {}).get("statement"),
              "remaining_gap_to_noise": r.get("remaining_gap_to_noise"),
              "ok": bool(r.get("unexplained"))} for r in unreg],

@@ -100,7 +100,7 @@ def markdown(result: Mapping[str, Any], /, *, command: str) -> str:
                 "ok |", "|---|---|---|---|---|---|"]
         for u in un["sessions"]:
             out.append(f"| {u['effect']} | {u['seed']} | {', '.join(u['named']) or 'none'} | "
-                       f"{'yes' if u['unexplained'] else 'no'} | "
+                       f"{('yes (' + str(u.get('level') or '?').replace('_', ' ') + ')') if u['unexplained'] else 'no'} | "
                        f"{_num(u.get('remaining_gap_to_noise'), '.1f')} | "
                        f"{'yes' if u['ok'] else '**no**'} |")
     errs = result.get("errors", [])
