@@ -19,7 +19,7 @@ help:
 	@echo "make test   - set up and run the tests"
 	@echo "make bench  - run the benchmarks, print JSON"
 	@echo "make calibrate-sample - choose the sample session's in-situ plate against paper Table 1 (~6 min)"
-	@echo "make check-diagnosis - proof of pipeline diagnose: limits vs oracle, null grid (rewrites docs/diagnose.md tables)"
+	@echo "make check-diagnosis - proof of pipeline diagnose: limits vs oracle, null grid (~25 min; rewrites docs/diagnose.md tables)"
 	@echo "make bias-study - peak-estimator bias over the models' pulse shapes (docs/screening.md table, ~1 min)"
 	@echo "make fuzz   - malformed-input corpus (2000 damaged C3Ds + broken sessions) through pipeline ingest; JSON summary"
 	@echo "make run SESSION=path OUT=path [CONFIG=file] - any session; make stage-<name> - one stage"
