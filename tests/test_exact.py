@@ -54,9 +54,7 @@ def _reference(p, t, *, rigid=False, sensor_hz=None, torso=None):
         a_f = 0.0 if rigid else (F - kf * y[4] - cf * y[5]) / mf
         dy = [y[1], G - F / m + Fn / m, y[3], G - Fn / mt if torso else 0.0, y[5], a_f,
               y[7], wc * wc * (plate(y, on) - y[6]) - math.sqrt(2) * wc * y[7]]
-        if not rigid:
-            pass
-        else:
+        if rigid:
             dy[4] = dy[5] = 0.0
         return dy
 
@@ -229,7 +227,7 @@ def test_refusals_name_what_was_expected():
     p = _plate()
     with pytest.raises(ModelError, match="contact must be 'kelvin_voigt' or 'hunt_crossley'"):
         exact.sample_batch(p, sample_times=T, contact="hertz")
-    with pytest.raises(ModelError, match="missing parameter.*hc_delta_ref"):
+    with pytest.raises(ModelError, match="sample_batch needs parameter.*hc_delta_ref"):
         exact.sample_batch(p, sample_times=T, contact="hunt_crossley")
     with pytest.raises(ModelError, match=r"hc_blend must be a finite number in \[0, 1\]"):
         exact.sample_batch({**p, "hc_delta_ref": 1e-3, "hc_blend": 1.5}, sample_times=T,
@@ -238,7 +236,7 @@ def test_refusals_name_what_was_expected():
         exact.sample_batch(p, sample_times=[0.0, 1e-3, 3e-3])
     with pytest.raises(TypeError, match="unknown parameter"):
         exact.sample_batch({**p, "masss": 1.0}, sample_times=T)
-    with pytest.raises(ModelError, match="missing parameter.*surface_mass"):
+    with pytest.raises(ModelError, match="sample_batch needs parameter.*surface_mass"):
         exact.sample_batch({k: v for k, v in p.items() if k != "surface_mass"},
                            sample_times=T)
     with pytest.raises(ModelError, match="mass must be a positive finite number"):
@@ -264,3 +262,14 @@ def test_hunt_crossley_equals_the_converged_kernel():
                              if k not in ("hc_delta_ref", "hc_blend")},
                             sample_times=t, return_samples=True).samples
     assert_allclose(ex[:1], kv, rtol=0, atol=1e-12)
+
+
+def test_rows_are_the_kernels_parameters_in_order():
+    """The sampler reads parameters through the kernel's pack_params: same rows, same order."""
+    assert exact._FIELDS[:-1] == kernel.FIELDS
+    names = {exact._MH: "mass", exact._V0: "impact_velocity", exact._KF: "surface_stiffness",
+             exact._XBL: "x_bl", exact._FC: "sensor_cutoff_hz", exact._CN: "neck_damping",
+             exact._HCR: "hc_delta_ref", exact._HCS: "hc_blend"}
+    assert all(exact._FIELDS[i] == n for i, n in names.items())
+    with pytest.raises(TypeError, match=r"unknown parameter\(s\) \['hc_blend'\]"):
+        exact.sample_batch({**_plate(), "hc_blend": 0.5}, sample_times=T)

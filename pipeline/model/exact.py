@@ -42,6 +42,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..errors import ModelError
+from . import kernel
 
 MAX_TURN = 1.0
 """Largest phase (rad) a mechanical mode turns in one internal step: the event search's
@@ -50,15 +51,11 @@ values and slopes, so the step must be short against the oscillations)."""
 
 _BUTTER_ZETA = 1.0 / math.sqrt(2.0)
 
-#: Parameter names (SI) and defaults (None: required), as the kernel's.
-PARAMS: dict[str, float | None] = {
-    "mass": None, "stiffness": None, "damping": None, "impact_velocity": None,
-    "surface_mass": None, "surface_stiffness": None, "surface_damping": None,
-    "x_bl": math.inf, "v_bl": math.inf, "alpha_k": 1.0, "alpha_c": 1.0,
-    "sensor_cutoff_hz": None, "torso_mass": None, "neck_stiffness": None,
-    "neck_damping": 0.0, "hc_delta_ref": None, "hc_blend": 1.0,
-}
-_FIELDS = tuple(PARAMS) + ("_rk4_step",)
+#: Parameter names (SI) and defaults (None: required): the kernel's, read by its
+#: :func:`pipeline.model.kernel.pack_params`; the packed rows are its ``FIELDS`` in order,
+#: plus this sampler's own RK4 step.
+PARAMS = kernel.PARAMS
+_FIELDS = kernel.FIELDS + ("_rk4_step",)
 (_MH, _K1, _C1, _V0, _MF, _KF, _CF, _XBL, _VBL, _AK, _AC, _FC, _MT, _KN, _CN, _HCR, _HCS,
  _HRK) = range(18)
 
@@ -70,84 +67,6 @@ fastest mechanical mode (<= ~2.5 kHz rad/s) turns 0.025 rad per step, a local er
 
 
 # --------------------------------------------------------------------------- numerics
-@njit(cache=True)
-def _expm(A, t, out, tmp, term):
-    """``out = expm(A t)`` for a small square A.
-
-    Balanced first (a diagonal similarity ``B = D^-1 A D`` with powers of two, Osborne's
-    sweeps: the states mix metres, m/s and N, so the raw norm is ~w^2 t and would need a
-    dozen squarings), then scaling and squaring of a Taylor series (||B s|| <= 0.5, 18
-    terms: truncation below 1e-22), then ``D expm(B t) D^-1``."""
-    n = A.shape[0]
-    d = np.ones(n)
-    for i in range(n):
-        for j in range(n):
-            term[i, j] = A[i, j]
-    for _ in range(4):
-        for i in range(n):
-            c = 0.0
-            r = 0.0
-            for j in range(n):
-                if j != i:
-                    c += abs(term[j, i])
-                    r += abs(term[i, j])
-            if c == 0.0 or r == 0.0:
-                continue
-            f = 2.0 ** round(0.5 * math.log2(r / c))
-            if f != 1.0:
-                d[i] *= f
-                for j in range(n):
-                    term[j, i] *= f
-                    term[i, j] /= f
-    for i in range(n):
-        for j in range(n):
-            tmp[i, j] = term[i, j]   # B
-    nrm = 0.0
-    for i in range(n):
-        r = 0.0
-        for j in range(n):
-            r += abs(tmp[i, j])
-        nrm = max(nrm, r)
-    nrm *= abs(t)
-    s = 0
-    if nrm > 0.5:
-        s = int(math.ceil(math.log2(nrm / 0.5)))
-    sc = t / (2.0 ** s)
-    B = tmp.copy()
-    for i in range(n):
-        for j in range(n):
-            out[i, j] = 1.0 if i == j else 0.0
-            term[i, j] = out[i, j]
-    for q in range(1, 19):
-        for i in range(n):
-            for j in range(n):
-                acc = 0.0
-                for l in range(n):
-                    acc += term[i, l] * B[l, j]
-                tmp[i, j] = acc * sc / q
-        small = 0.0
-        for i in range(n):
-            for j in range(n):
-                term[i, j] = tmp[i, j]
-                out[i, j] += tmp[i, j]
-                small = max(small, abs(tmp[i, j]))
-        if small < 1e-18:
-            break
-    for _ in range(s):
-        for i in range(n):
-            for j in range(n):
-                acc = 0.0
-                for l in range(n):
-                    acc += out[i, l] * out[l, j]
-                tmp[i, j] = acc
-        for i in range(n):
-            for j in range(n):
-                out[i, j] = tmp[i, j]
-    for i in range(n):
-        for j in range(n):
-            out[i, j] *= d[i] / d[j]
-
-
 @njit(cache=True)
 def _balance(A, B, d):
     """``B = D^-1 A D`` with ``D = diag(d)`` (powers of two, Osborne's sweeps), and the
@@ -180,6 +99,53 @@ def _balance(A, B, d):
             r += abs(B[i, j])
         nrm = max(nrm, r)
     return nrm
+
+
+@njit(cache=True)
+def _expm(B, d, nrm, t, out, tmp, term):
+    """``out = expm(A t)`` for ``A = D B D^-1`` (``B, d, nrm`` from :func:`_balance`).
+
+    Scaling and squaring of a Taylor series on the balanced B (``||B t / 2^s|| <= 0.5``,
+    terms to 1e-18, at most 18: truncation below 1e-22), then ``D expm(B t) D^-1``. The
+    balancing matters: the states mix metres, m/s and N, so the raw norm is ~w^2 t and
+    would need a dozen squarings."""
+    n = B.shape[0]
+    s = 0
+    if nrm * abs(t) > 0.5:
+        s = int(math.ceil(math.log2(nrm * abs(t) / 0.5)))
+    sc = t / (2.0 ** s)
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 1.0 if i == j else 0.0
+            term[i, j] = out[i, j]
+    for q in range(1, 19):
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for l in range(n):
+                    acc += term[i, l] * B[l, j]
+                tmp[i, j] = acc * sc / q
+        small = 0.0
+        for i in range(n):
+            for j in range(n):
+                term[i, j] = tmp[i, j]
+                out[i, j] += tmp[i, j]
+                small = max(small, abs(tmp[i, j]))
+        if small < 1e-18:
+            break
+    for _ in range(s):
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for l in range(n):
+                    acc += out[i, l] * out[l, j]
+                tmp[i, j] = acc
+        for i in range(n):
+            for j in range(n):
+                out[i, j] = tmp[i, j]
+    for i in range(n):
+        for j in range(n):
+            out[i, j] *= d[i] / d[j]
 
 
 @njit(cache=True)
@@ -216,6 +182,17 @@ def _expv(B, d, nrm, z, t, out, y, term):
             y[i] = out[i]
     for i in range(n):
         out[i] = y[i] * d[i]
+
+
+@njit(cache=True)
+def _propagate(B, d, nrm, z, t, out, P, tmp, term, y, v):
+    """``out = expm(A t) z``: the vector series (:func:`_expv`), or where it would need many
+    pieces (a stiff mode: a fast sensor pole) the matrix by squaring times z."""
+    if nrm * t > 8.0:
+        _expm(B, d, nrm, t, P, tmp, term)
+        _matvec(P, z, out)
+    else:
+        _expv(B, d, nrm, z, t, out, y, v)
 
 
 @njit(cache=True, inline="always")
@@ -460,6 +437,12 @@ def _value(w, wc, z):
     return _dot(w, z) + wc
 
 
+@njit(cache=True, inline="always")
+def _contact_mode(kb, cb):
+    """The mode index of contact on the branch (kb, cb): 1-4 (0 separated, 5 sliding)."""
+    return 1 + (1 if kb else 0) + (2 if cb else 0)
+
+
 @njit(cache=True)
 def _settle(z, row, on, kb, cb, rigid, clip, two_body, g, ix, wl, wh, on_break):
     """The contact mode consistent with the state after an event (the branch flags are
@@ -487,7 +470,7 @@ def _settle(z, row, on, kb, cb, rigid, clip, two_body, g, ix, wl, wh, on_break):
                 return 5
     if not contact:
         return 0
-    return 1 + (1 if kb else 0) + (2 if cb else 0)
+    return _contact_mode(kb, cb)
 
 
 @njit(cache=True)
@@ -500,8 +483,8 @@ def _ensure(mode, A, Phi, have, row, rigid, two_body, sensor, g, ix, h, tmp, ter
             kb = mode in (2, 4)
             cb = mode in (3, 4)
             _system(A[mode], row, mode > 0, kb, cb, rigid, two_body, sensor, g, ix)
-        _expm(A[mode], h, Phi[mode], tmp, term)
         nrmv[mode] = _balance(A[mode], Bm[mode], dm[mode])
+        _expm(Bm[mode], dm[mode], nrmv[mode], h, Phi[mode], tmp, term)
         have[mode] = 1
 
 
@@ -599,7 +582,7 @@ def _one(row, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_mea
     h = D / M
     kb = False
     cb = abs(row[_V0]) > row[_VBL]
-    mode = 1 + (2 if cb else 0)          # first contact: closing at delta = 0
+    mode = _contact_mode(kb, cb)          # first contact: closing at delta = 0
     ev_key = -1
     fresh = True
     rss = 0.0
@@ -632,18 +615,16 @@ def _one(row, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_mea
                 _rk4(A[mode], z, left, z1, q, row, rigid, sensor, ix, k1, k2, k3, k4, yw)
             elif full and left == h:
                 _matvec(Phi[mode], z, z1)
-            elif nrmv[mode] * left > 8.0:  # stiff (a fast sensor pole): squaring is cheaper
-                _expm(A[mode], left, P, tmp, term)
-                _matvec(P, z, z1)
             else:
-                _expv(Bm[mode], dm[mode], nrmv[mode], z, left, z1, v1, v2)
+                _propagate(Bm[mode], dm[mode], nrmv[mode], z, left, z1, P, tmp, term, v1, v2)
             if n_ev > 64:  # a pathological chatter: accept the rest of the step
                 for i in range(n):
                     z[i] = z1[i]
                 break
-            if ev_key != mode * 4 + (2 if kb else 0) + (1 if cb else 0):
+            key = mode * 4 + (2 if kb else 0) + (1 if cb else 0)
+            if ev_key != key:  # the event functions of this mode and branch
                 _events(W, WC, act, row, mode, kb, cb, rigid, clip, two_body, g, ix)
-                ev_key = mode * 4 + (2 if kb else 0) + (1 if cb else 0)
+                ev_key = key
                 for e in range(5):  # the functions' rates: (W A) . z in a linear mode
                     for j in range(n):
                         acc = 0.0
@@ -723,11 +704,7 @@ def _one(row, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_mea
                 for i in range(n):
                     z[i] = ze[i]
             elif best > 0.0:  # the exact state at the event, one Newton correction
-                if nrmv[mode] * best > 8.0:
-                    _expm(A[mode], best, P, tmp, term)
-                    _matvec(P, z, ze)
-                else:
-                    _expv(Bm[mode], dm[mode], nrmv[mode], z, best, ze, v1, v2)
+                _propagate(Bm[mode], dm[mode], nrmv[mode], z, best, ze, P, tmp, term, v1, v2)
                 _matvec(A[mode], ze, dz1)
                 ge = _value(W[which], WC[which], ze)
                 de = _dot(W[which], dz1)
@@ -735,17 +712,14 @@ def _one(row, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_mea
                     s2 = best - ge / de
                     if 0.0 < s2 <= left:
                         best = s2
-                        if nrmv[mode] * best > 8.0:
-                            _expm(A[mode], best, P, tmp, term)
-                            _matvec(P, z, ze)
-                        else:
-                            _expv(Bm[mode], dm[mode], nrmv[mode], z, best, ze, v1, v2)
+                        _propagate(Bm[mode], dm[mode], nrmv[mode], z, best, ze, P, tmp,
+                                   term, v1, v2)
                 for i in range(n):
                     z[i] = ze[i]
             left -= best
             if which == 0:
                 if mode == 0:
-                    mode = 1 + (1 if kb else 0) + (2 if cb else 0)
+                    mode = _contact_mode(kb, cb)
                 else:
                     if mode == 5:
                         cb = True       # leaves to the high-damping (separated) side
@@ -753,7 +727,7 @@ def _one(row, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_mea
             elif which == 1:
                 if mode == 5:
                     cb = False          # the low-damping side holds again
-                mode = 1 + (1 if kb else 0) + (2 if cb else 0)
+                mode = _contact_mode(kb, cb)
             else:
                 if which == 2:
                     kb = not kb
@@ -893,26 +867,13 @@ def sample_batch(params: Mapping[str, Any], /, *, sample_times, body: str = "lin
     if damper not in ("clip", "paper"):
         raise ModelError(f"damper must be 'clip' or 'paper', got {damper!r}", field="damper")
     rigid = surface == "rigid"
-    unknown = set(params) - set(PARAMS)
-    if not hunt:
-        unknown |= set(params) & {"hc_delta_ref", "hc_blend"}
-    if unknown:
-        raise TypeError(f"unknown parameter(s) {sorted(unknown)}; expected some of "
-                        f"{sorted(PARAMS)}")
-    needed = {"mass", "stiffness", "damping", "impact_velocity"}
-    if not rigid:
-        needed |= {"surface_mass", "surface_stiffness", "surface_damping"}
-    if sensor:
-        needed.add("sensor_cutoff_hz")
-    if two_body:
-        needed |= {"torso_mass", "neck_stiffness"}
-    if hunt:
-        needed.add("hc_delta_ref")
-    missing = needed - set(params)
-    if missing:
-        raise ModelError(f"missing parameter(s) {sorted(missing)}", field=sorted(missing)[0])
-    arrs = {k: np.atleast_1d(np.asarray(v, float)) for k, v in params.items()}
-    n_sets = int(np.broadcast(*arrs.values()).shape[0]) if arrs else 1
+    if not hunt:  # the Hunt-Crossley parameters belong to that law only
+        extra = sorted(set(params) & {"hc_delta_ref", "hc_blend"})
+        if extra:
+            raise TypeError(f"unknown parameter(s) {extra} for contact='kelvin_voigt'")
+    # a linear body ignores the break points (as if infinite), so they may be passed
+    par0, n_sets = kernel.pack_params(params, rigid=rigid, bilinear=True, hunt=hunt,
+                                      two_body=two_body, sensor=sensor, caller="sample_batch")
     st = np.asarray(sample_times, float)
     if st.ndim == 1:
         st = st[None, :]
@@ -923,9 +884,7 @@ def sample_batch(params: Mapping[str, Any], /, *, sample_times, body: str = "lin
                          f"{np.shape(sample_times)}", field="sample_times")
     n_sets = max(n_sets, st.shape[0])
     par = np.empty((len(_FIELDS), n_sets))
-    for i, name in enumerate(_FIELDS[:-1]):
-        v = arrs.get(name, PARAMS[name] if PARAMS[name] is not None else 0.0)
-        par[i] = np.broadcast_to(np.asarray(v, float), (n_sets,))
+    par[:-1] = np.broadcast_to(par0, (par0.shape[0], n_sets))
     if not hunt:
         par[_HCS] = 0.0
         par[_HCR] = 1.0
@@ -936,7 +895,7 @@ def sample_batch(params: Mapping[str, Any], /, *, sample_times, body: str = "lin
     if body == "linear":
         par[_XBL] = math.inf
         par[_VBL] = math.inf
-    _check(par, rigid=rigid, two_body=two_body, sensor=sensor, body=body, hunt=hunt)
+    _check(par, sensor=sensor)
     st = np.broadcast_to(st, (n_sets, st.shape[1]))
     K = st.shape[1]
     if not np.all(np.isfinite(st)):
@@ -994,38 +953,14 @@ def sample_batch(params: Mapping[str, Any], /, *, sample_times, body: str = "lin
                          rss=rss if have_meas else None)
 
 
-def _check(par: np.ndarray, *, rigid: bool, two_body: bool, sensor: bool, body: str,
-           hunt: bool) -> None:
+def _check(par: np.ndarray, *, sensor: bool) -> None:
+    """What this sampler needs beyond :func:`pipeline.model.kernel.pack_params`: a closing
+    first contact and a positive sensor cutoff (any, no Nyquist limit here)."""
     def bad(row: int, ok: np.ndarray, name: str, what: str) -> None:
         if not np.all(ok):
             j = int(np.argmin(ok))
             raise ModelError(f"{name} must be {what}, got {par[row, j]!r} (set {j})", field=name)
 
-    fin = np.isfinite
-    bad(_MH, fin(par[_MH]) & (par[_MH] > 0), "mass", "a positive finite number (kg)")
-    bad(_K1, fin(par[_K1]) & (par[_K1] > 0), "stiffness", "a positive finite number (N/m)")
-    bad(_C1, fin(par[_C1]) & (par[_C1] >= 0), "damping", "a finite number >= 0 (N*s/m)")
-    bad(_V0, fin(par[_V0]) & (par[_V0] > 0), "impact_velocity", "a positive finite number (m/s)")
-    if not rigid:
-        bad(_MF, fin(par[_MF]) & (par[_MF] > 0), "surface_mass", "a positive finite number (kg)")
-        bad(_KF, fin(par[_KF]) & (par[_KF] > 0), "surface_stiffness",
-            "a positive finite number (N/m)")
-        bad(_CF, fin(par[_CF]) & (par[_CF] >= 0), "surface_damping",
-            "a finite number >= 0 (N*s/m)")
-    if body == "bilinear":
-        bad(_XBL, par[_XBL] > 0, "x_bl", "a positive number (m; inf disables)")
-        bad(_VBL, par[_VBL] > 0, "v_bl", "a positive number (m/s; inf disables)")
-        bad(_AK, fin(par[_AK]) & (par[_AK] > 0), "alpha_k", "a positive finite number")
-        bad(_AC, fin(par[_AC]) & (par[_AC] >= 0), "alpha_c", "a finite number >= 0")
+    bad(_V0, par[_V0] > 0, "impact_velocity", "a positive finite number (m/s)")
     if sensor:
         bad(_FC, (par[_FC] > 0), "sensor_cutoff_hz", "a positive number (Hz; inf: ideal)")
-    if hunt:
-        bad(_HCR, fin(par[_HCR]) & (par[_HCR] > 0), "hc_delta_ref",
-            "a positive finite number (m)")
-        bad(_HCS, fin(par[_HCS]) & (par[_HCS] >= 0) & (par[_HCS] <= 1), "hc_blend",
-            "a finite number in [0, 1]")
-    if two_body:
-        bad(_MT, fin(par[_MT]) & (par[_MT] > 0), "torso_mass", "a positive finite number (kg)")
-        bad(_KN, fin(par[_KN]) & (par[_KN] > 0), "neck_stiffness",
-            "a positive finite number (N/m)")
-        bad(_CN, fin(par[_CN]) & (par[_CN] >= 0), "neck_damping", "a finite number >= 0 (N*s/m)")

@@ -110,7 +110,7 @@ SERIAL_BELOW = 1024
 # Rows of the packed per-set input array.
 (_MH, _K1, _C1, _V0, _MF, _KF, _CF, _XBL, _VBL, _AK, _AC, _FC, _MT, _KN, _CN, _HCR,
  _HCS) = range(17)
-_FIELDS = ("mass", "stiffness", "damping", "impact_velocity", "surface_mass",
+FIELDS = _FIELDS = ("mass", "stiffness", "damping", "impact_velocity", "surface_mass",
            "surface_stiffness", "surface_damping", "x_bl", "v_bl", "alpha_k", "alpha_c",
            "sensor_cutoff_hz", "torso_mass", "neck_stiffness", "neck_damping", "hc_delta_ref",
            "hc_blend")
@@ -903,8 +903,32 @@ def _run_fast(par, flags, h, g, n_steps, s_idx, s_a, s_b, measured, out, samples
             out[_O_DUR, j] = 0.0 if phase[jj] == 0 else (np.nan if phase[jj] == 1 else dur[jj])
             out[_O_RSS, j] = rss[jj]
 
+def pack_params(params: Mapping[str, Any], /, *, rigid: bool, bilinear: bool, hunt: bool,
+                two_body: bool, sensor: bool, caller: str = "simulate_batch"
+                ) -> tuple[np.ndarray, int]:
+    """The parameter sets as the packed ``(len(FIELDS), n_sets)`` array, validated.
+
+    The one reading of the contact models' parameters (names, defaults, what each model
+    needs, broadcasting, value ranges), shared by this kernel and the exact sampler
+    (:mod:`pipeline.model.exact`), whose rows are :data:`FIELDS` in this order. The sensor
+    cutoff is not range-checked here (its upper limit is the kernel's Nyquist frequency).
+
+    Raises
+    ------
+    TypeError
+        For unknown parameter names.
+    ModelError
+        For a missing parameter (the message names ``caller``), parameters of another
+        model, arrays that do not broadcast to one 1-D shape, or an invalid value.
+    """
+    par, n = _broadcast_params(params, rigid=rigid, bilinear=bilinear, hunt=hunt,
+                               two_body=two_body, sensor=sensor, caller=caller)
+    _check_values(par, rigid=rigid, hunt=hunt, two_body=two_body)
+    return par, n
+
+
 def _broadcast_params(params: Mapping[str, Any], *, rigid: bool, bilinear: bool, hunt: bool,
-                      two_body: bool, sensor: bool) -> tuple[np.ndarray, int]:
+                      two_body: bool, sensor: bool, caller: str) -> tuple[np.ndarray, int]:
     unknown = set(params) - set(PARAMS)
     if unknown:
         raise TypeError(f"unknown parameter(s) {sorted(unknown)}; known: {sorted(PARAMS)}")
@@ -919,7 +943,7 @@ def _broadcast_params(params: Mapping[str, Any], *, rigid: bool, bilinear: bool,
         needed.add("sensor_cutoff_hz")
     missing = sorted(needed - set(params))
     if missing:
-        raise ModelError(f"simulate_batch needs parameter(s) {missing}", field="params")
+        raise ModelError(f"{caller} needs parameter(s) {missing}", field="params")
     if not bilinear:
         extra = sorted({"x_bl", "v_bl", "alpha_k", "alpha_c"} & set(params))
         if extra:
@@ -1055,9 +1079,8 @@ def simulate_batch(params: Mapping[str, Any], /, *, body: str = "linear", surfac
     chunk = int(chunk)
     if chunk < 1:
         raise ModelError(f"chunk must be >= 1, got {chunk}", field="chunk")
-    par, n = _broadcast_params(params, rigid=rigid, bilinear=body == "bilinear", hunt=hunt,
-                               two_body=two_body, sensor=sensor)
-    _check_values(par, rigid=rigid, hunt=hunt, two_body=two_body)
+    par, n = pack_params(params, rigid=rigid, bilinear=body == "bilinear", hunt=hunt,
+                         two_body=two_body, sensor=sensor)
     kmax = np.where(np.isfinite(par[_XBL]), np.maximum(par[_K1], par[_AK] * par[_K1]), par[_K1])
     f_max = newmark.max_natural_frequency_hz(
         par[_MH], kmax, m_surface=None if rigid else par[_MF],
