@@ -703,6 +703,8 @@ def diagnose_check_cmd(
         effects: Optional[str] = typer.Option(None, "--effects",
                                               help="Comma-separated effects (default: all)."),
         pairs: bool = typer.Option(True, "--pairs/--no-pairs", help="Also pairs of effects."),
+        pair_seeds: Optional[int] = typer.Option(
+            None, "--pair-seeds", help="Sessions per pair of effects (default: --seeds)."),
         null: bool = typer.Option(True, "--null/--no-null", help="Also the null sessions."),
         null_grid: Optional[int] = typer.Option(
             None, "--null-grid", help="Null sessions of the Latin-hypercube grid (30; 0: "
@@ -752,14 +754,16 @@ def diagnose_check_cmd(
                       pairs=dc.DEFAULT_PAIRS if pairs else (), null=null,
                       null_grid=null_grid if null_grid is not None else
                       q.get("null_grid", dc.DEFAULT_NULL_GRID),
-                      pair_seeds=q.get("pair_seeds"),
+                      pair_seeds=pair_seeds if pair_seeds is not None else
+                      q.get("pair_seeds"),
                       unregistered=None if unregistered else (),
                       unregistered_seeds=q.get("unregistered_seeds"), oracle=oracle,
                       config=cfg, repetitions=reps, jobs=jobs, scheduler=scheduler,
                       live=True)
     if docs is not None:
         given = [("--quick", quick), ("--strengths", strengths), ("--seeds", seeds),
-                 ("--effects", effects), ("--null-grid", null_grid),
+                 ("--effects", effects), ("--pair-seeds", pair_seeds),
+                 ("--null-grid", null_grid),
                  ("--repetitions", repetitions), ("--no-pairs", not pairs),
                  ("--no-null", not null), ("--no-unregistered", not unregistered),
                  ("--no-oracle", not oracle), ("--jobs", jobs if jobs != 1 else None),

@@ -124,6 +124,47 @@ def test_floor_variances_and_threshold_closed_forms():
                     2.0 * math.sqrt(2.0 + 4.0 / 4), rtol=1e-12)
 
 
+def _ringing(t):
+    """A model misfit of the plate's band (350 Hz ringing from the impact), N: band-limited
+    below the 500 Hz Nyquist frequency once sampled."""
+    return 3.0 * np.sin(2 * np.pi * 350.0 * t) * np.exp(-t / 0.012) * (t >= 0)
+
+
+def test_floor_compares_repetitions_on_one_time_grid():
+    """Known truth: every repetition carries the same misfit (a shared model error, what a
+    better model removes) sampled at its own sub-sample impact instant, plus white noise.
+    Matched by sample index the 350 Hz misfit decorrelates between repetitions and
+    inflates the repetition floor four-fold; delayed onto one grid by the offsets, the
+    repetition floor is the noise and the shared part the misfit's energy (which needs
+    the delay to keep each residual's energy: the split compares the delayed residuals'
+    products with the undelayed SSE)."""
+    rng = np.random.default_rng(12)
+    k = np.arange(-3, 29)
+    rs, keys, groups, offs = [], [], [], []
+    for h in (0.5, 1.1):
+        for _ in range(40):
+            o = rng.uniform(-0.5, 0.5)
+            rs.append(_ringing((k + o) / RATE) + SIGMA * rng.standard_normal(k.size))
+            keys.append(k)
+            groups.append(h)
+            offs.append(o)
+    e2 = float(np.mean([np.sum(_ringing((k + o) / RATE) ** 2) for o in offs]))
+    by_index = res.gap_floor(rs, keys, groups, noise=NOISE, n_ident=5)
+    aligned = res.gap_floor(rs, keys, groups, noise=NOISE, n_ident=5, offsets=offs)
+    # noise only: sigma^2 per sample (sd of the mean of 2560 chi^2 terms ~3 %; the
+    # band-limited delay of the ringing's onset leaves a few % of its energy unshared)
+    assert_allclose(aligned.repetition_sse / aligned.n, SIGMA ** 2, rtol=0.15)
+    assert by_index.repetition_sse / by_index.n > 3 * SIGMA ** 2
+    assert_allclose(aligned.structured_sse / len(rs), e2, rtol=0.05)
+    # a model change along the misfit: its floor variance is the noise's alone
+    delta = [_ringing((k + o) / RATE) for o in offs]
+    v, vs = aligned.variances(delta, keys)
+    assert_allclose(v, SIGMA ** 2 * np.array([np.sum(d ** 2) for d in delta]), rtol=0.3)
+    assert np.all(by_index.variances(delta, keys)[0] > 5 * v)
+    with pytest.raises(ModelError, match=r"need one offset in \[-0.5, 0.5\] samples per trial"):
+        res.gap_floor(rs, keys, groups, noise=NOISE, n_ident=5, offsets=[0.7] * len(rs))
+
+
 def test_floor_errors():
     r = [np.zeros(4)]
     with pytest.raises(ModelError, match="one residual, key array and group per held-out"):
@@ -144,12 +185,11 @@ def test_floor_errors():
 
 
 # --------------------------------------------------------------------------- confidence
-def _conf(effect, names, after, before, groups, **kw):
+def _conf(effect, names, after, before, groups, var=1e-3, **kw):
     n = len(before)
-    args = dict(shared=np.full(n, 10.0), estimation=np.zeros(n), structured_sd=1.0,
-                n_ident=5, z=3.0, min_shrink_pct=5.0, resamples=1000, seed=7)
+    args = dict(n_ident=5, z=3.0, min_shrink_pct=5.0, resamples=1000, seed=7)
     args.update(kw)
-    v = np.full((len(names), n), 1e-3)
+    v = np.full((len(names), n), var)
     return dg.selection_confidence(effect, names, after, before, v, np.zeros_like(v),
                                    groups, **args)
 
@@ -171,9 +211,10 @@ def test_confidence_is_one_for_an_overwhelming_effect_and_a_coin_flip_for_a_tie(
     cb = _conf("b", ["a", "b"], np.array([a, b]), before, groups)
     assert 0.35 <= ca <= 0.65 and 0.35 <= cb <= 0.65
     assert_allclose(ca + cb, 1.0, atol=1e-12)   # both pass the rules; one wins each time
-    # the rules count: a gap within the floor in every resample gives confidence 0
+    # the rules count: a shrink within what the floor explains (32 trials' drop ~1600
+    # N^2 against 2 x 3 x sqrt(32 x 1e5) ~ 1e4 N^2) in every resample gives confidence 0
     assert _conf("a", ["a", "b"], np.array([big, small]), before, groups,
-                 shared=np.zeros(32)) == 0.0
+                 var=1e5) == 0.0
     # seeded: the same call gives the same value
     assert ca == _conf("a", ["a", "b"], np.array([a, b]), before, groups)
 
@@ -268,8 +309,17 @@ def test_selected_uses_the_floor():
             "consistent": True, "shrink_pct": 30.0, "trial_t": 8.0, "sse_reduction_N2": 5e3,
             "noise_threshold_N2": 10.0, "floor_threshold_N2": 40.0}
     gap = {"sse": 1e4, "n": 500}
+    assert not fl.exceeds
+    # the omnibus rule 1 does not see a gap, but the candidate's own shrink is beyond the
+    # floor (the directed test): the shrink is the evidence, rules 3-4 still apply
     ok, why = dg.selected(good, gap, noise=NOISE, settings=ST, floor=fl)
-    assert not ok and "within the held-out gap floor" in why
+    assert ok and "beyond the floor (5e+03 > 40 N^2)" in why
+    ok, why = dg.selected({**good, "beyond_floor": False}, gap, noise=NOISE, settings=ST,
+                          floor=fl)
+    assert not ok and "within the held-out gap floor (" in why
+    ok, why = dg.selected({**good, "consistent": False}, gap, noise=NOISE, settings=ST,
+                          floor=fl)
+    assert not ok and "not consistently over the held-out trials" in why
     trials, preds = _trials(rng, tension=1.5)
     fb = dg.heldout_floor(_problem(trials), preds, settings=ST)
     ok, why = dg.selected(good, gap, noise=NOISE, settings=ST, floor=fb)

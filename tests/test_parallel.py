@@ -149,3 +149,37 @@ def test_identification_on_a_tcp_scheduler_equals_inprocess(cluster, tmp_path):
     a, b = idm.load_result(path, model="linear"), idm.load_result(copy, model="linear")
     np.testing.assert_array_equal(a["grid"]["profile_freq_hz"], b["grid"]["profile_freq_hz"])
     np.testing.assert_array_equal(a["repetitions"]["x"], b["repetitions"]["x"])
+
+
+def _no_times(x):
+    """A record without its wall times (the only part that may differ between runs)."""
+    if isinstance(x, dict):
+        return {k: _no_times(v) for k, v in x.items() if not k.endswith("seconds")}
+    if isinstance(x, list):
+        return [_no_times(v) for v in x]
+    return x
+
+
+@pytest.mark.slow
+def test_diagnose_check_on_a_tcp_scheduler_equals_inprocess(cluster, tmp_path):
+    """Issue 16: the proof matrix distributed over dask through the one mapper gives the
+    same record: a real case (a session generated, staged and diagnosed, the oracle beside
+    it), small searches, in this process and on the cluster's worker."""
+    import dataclasses
+
+    from pipeline import config as cfgmod
+    from pipeline.workflows import diagnose_check as dc
+
+    cfg = cfgmod.Config()
+    cfg = dataclasses.replace(cfg, diagnose=dataclasses.replace(cfg.diagnose,
+                                                                **dc.QUICK["diagnose"]))
+    kw = dict(strengths=[1], seeds=1, effects=["two_body"], pairs=(), null=False,
+              unregistered=[], oracle=True, config=cfg, repetitions=(4, 2))
+    here = dc.check(scheduler="inprocess", work=tmp_path / "a", **kw)
+    there = dc.check(scheduler=cluster, work=tmp_path / "b", **kw)
+    assert here["settings"]["scheduler"] == "inprocess"
+    assert there["settings"]["scheduler"] == cluster
+    assert [r["kind"] for r in here["cases"]] == ["single"] and "oracle" in here["cases"][0]
+    assert not any(r.get("error") for r in here["cases"])
+    assert _no_times(there["cases"]) == _no_times(here["cases"])
+    assert there["limits"] == here["limits"]

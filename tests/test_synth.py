@@ -542,6 +542,25 @@ def _one(tmp_path, name, effects, **kw):
     return out, json.loads((out / "truth.json").read_text())
 
 
+def test_plate_compliance_comes_with_its_datasheet(tmp_path):
+    """plate_dynamics at strength s is a plate s times as compliant, as documented: the
+    in-situ and the datasheet frequency are 370 / sqrt(s) Hz (same damping, mass);
+    plate_parameters then moves the in-situ plate away from that datasheet."""
+    import tomllib
+
+    for s in (0.25, 1.0):
+        out, t = _one(tmp_path, f"c{s}", {"plate_dynamics": s})
+        sheet = tomllib.loads((out / "session.toml").read_text())["plate"]
+        f = 370.0 / math.sqrt(s)
+        assert sheet["natural_frequency_hz"] == pytest.approx(f, rel=1e-12)
+        assert t["plate_datasheet"]["natural_frequency_hz"] == pytest.approx(f, rel=1e-12)
+        assert t["plate_in_situ"]["natural_frequency_hz"] == pytest.approx(f, rel=1e-12)
+        assert (sheet["damping_ratio"], sheet["top_mass_kg"]) == (0.01, 15.0)
+    out, t = _one(tmp_path, "pp", {"plate_dynamics": 0.25, "plate_parameters": 1.0})
+    assert t["plate_datasheet"]["natural_frequency_hz"] == pytest.approx(740.0, rel=1e-12)
+    assert t["plate_in_situ"]["natural_frequency_hz"] == pytest.approx(666.0, rel=1e-12)
+
+
 def test_rigid_surface_has_no_ringing(tmp_path):
     out, t = _one(tmp_path, "rigid", {"plate_dynamics": 0})
     assert "plate_dynamics" not in t["effects"] and t["plate_in_situ"]["rigid"]

@@ -675,9 +675,18 @@ def kinematic_evidence(trials: Sequence[TrialData], /, *, g: float, z: float,
 
 def sample_keys(trials: Sequence[TrialData], settings: Settings) -> list[np.ndarray]:
     """Sample index ``round(t * rate)`` of every evaluation sample of each trial (the
-    repetitions of a height are matched by it, :func:`pipeline.model.residuals.gap_floor`)."""
+    time grid the repetitions of a height are compared on,
+    :func:`pipeline.model.residuals.gap_floor`)."""
     return [np.rint(tr.t[m] * settings.rate).astype(np.int64)
             for tr, m in zip(trials, eval_masks(trials, settings))]
+
+
+def sample_offsets(trials: Sequence[TrialData], settings: Settings) -> np.ndarray:
+    """Per trial, where its samples lie between the key grid's points (samples, in
+    [-0.5, 0.5]): ``t * rate - round(t * rate)``, one value per trial since its samples
+    are evenly spaced from its own sub-sample impact instant."""
+    return np.array([float(np.median(tr.t * settings.rate - np.rint(tr.t * settings.rate)))
+                     for tr in trials])
 
 
 def heldout_floor(prob: "Problem", preds: Sequence[np.ndarray], /, *,
@@ -690,7 +699,8 @@ def heldout_floor(prob: "Problem", preds: Sequence[np.ndarray], /, *,
     return res.gap_floor([(tr.measured - p)[m] for tr, p, m in zip(prob.heldout, preds, masks)],
                          sample_keys(prob.heldout, settings),
                          [tr.height for tr in prob.heldout], noise=prob.noise,
-                         n_ident=len(prob.ident), z=settings.z)
+                         n_ident=len(prob.ident), z=settings.z,
+                         offsets=sample_offsets(prob.heldout, settings))
 
 
 def _pct_drop(before: Mapping[str, float], after: Mapping[str, float]) -> dict[str, float]:
@@ -994,11 +1004,15 @@ def selected(entry: Mapping[str, Any], gap_before: Mapping[str, Any], /, *,
 
     An effect established by direct measurement (``basis`` other than the held-out gap)
     is added whatever its gap change: the measurement, not the force fit, is its proof.
-    The others need all four rules: (1) the current gap exceeds the held-out gap
-    ``floor`` (:class:`pipeline.model.residuals.GapFloor`; without one, the white-noise
-    floor); (2) the shrink is beyond what the floor explains (``beyond_floor``; without
-    it, ``beyond_noise``); (3) it is consistent over the held-out trials; (4) it is at
-    least ``min_shrink_pct``.
+    The others need: (1) evidence of a gap beyond the held-out gap ``floor``
+    (:class:`pipeline.model.residuals.GapFloor`): the structured gap exceeds it as a
+    whole (:attr:`~pipeline.model.residuals.GapFloor.exceeds`), or the candidate's own
+    shrink does (rule 2), a test in the one direction the effect changes the model,
+    which a floor made mostly of the body's repetition scatter (a few large directions)
+    hides from the omnibus test; without a floor, the white-noise floor; (2) the shrink
+    is beyond what the floor explains (``beyond_floor``; without it, ``beyond_noise``);
+    (3) it is consistent over the held-out trials; (4) it is at least
+    ``min_shrink_pct``.
     """
     if entry.get("status") != "fitted":
         return False, "no candidate could be added"
@@ -1010,7 +1024,7 @@ def selected(entry: Mapping[str, Any], gap_before: Mapping[str, Any], /, *,
         return True, (f"{entry['effect']} is established by direct measurement ({basis})"
                       f"{detail}; held-out gap change {entry['shrink_pct']:.1f} %")
     if floor is not None:
-        if not floor.exceeds:
+        if not floor.exceeds and not entry.get("beyond_floor", False):
             return False, (f"the remaining gap is within the held-out gap floor "
                            f"({floor.rms:.3g} N rms; structured excess "
                            f"{floor.excess:.3g} <= {settings.z:g} x {floor.structured_sd:.3g}"
@@ -1055,16 +1069,15 @@ KINEMATIC_CONFIDENCE_METHOD = ("normal probability that the markers' impact-spee
 def selection_confidence(effect: str, names: Sequence[str], sse_after: np.ndarray,
                          sse_before: np.ndarray, floor_var: np.ndarray,
                          scatter_var: np.ndarray, groups: Sequence, /, *,
-                         shared: np.ndarray, estimation: np.ndarray, structured_sd: float,
                          n_ident: int, z: float, min_shrink_pct: float, resamples: int,
                          seed: int) -> float:
     """Bootstrap confidence that ``effect`` is the round's effect: the fraction of
     resamples of the held-out trials (with replacement, within each group, i.e. drop
     height) in which it has the smallest held-out SSE of the candidates ``names`` and
-    passes rules 1-4 recomputed on the resample (rule 1 from the trials' shared parts
-    ``shared`` and estimation shares ``estimation`` against ``structured_sd``; rule 2
-    from the per-trial floor variances; rule 3 the t statistic of the per-trial
-    reductions; rule 4 the shrink). No refit: the candidates' per-trial SSEs are fixed.
+    passes the selection rules recomputed on the resample (:func:`selected`: rule 2 from
+    the per-trial floor variances, which also stands for rule 1; rule 3 the t statistic
+    of the per-trial reductions; rule 4 the shrink). No refit: the candidates' per-trial
+    SSEs are fixed.
 
     Parameters
     ----------
@@ -1078,9 +1091,6 @@ def selection_confidence(effect: str, names: Sequence[str], sse_after: np.ndarra
     sse_before : ndarray, shape (n_trials,)
         The current model's per-trial SSE (N^2).
     groups : sequence, length n_trials
-    shared, estimation : ndarray, keyword-only, shape (n_trials,)
-        :attr:`pipeline.model.residuals.GapFloor.per_trial` ``shared`` and ``estimation``.
-    structured_sd : float, keyword-only
     n_ident, z, min_shrink_pct, resamples, seed : keyword-only
 
     Returns
@@ -1118,8 +1128,6 @@ def selection_confidence(effect: str, names: Sequence[str], sse_after: np.ndarra
     j = list(names).index(effect)
     tot = W @ A.T                                             # (B, n_candidates)
     best = np.argmin(tot, axis=1) == j
-    rule1 = W @ (np.asarray(shared, float) - np.asarray(estimation, float)) \
-        > z * structured_sd
     d = b[None, :] - A[j][None, :]
     drop = W @ d[0]
     thr = 2.0 * z * np.sqrt(W @ V[j] + (W @ np.sqrt(VS[j])) ** 2 / n_ident)
@@ -1134,7 +1142,7 @@ def selection_confidence(effect: str, names: Sequence[str], sse_after: np.ndarra
     with np.errstate(divide="ignore", invalid="ignore"):
         shrink = np.where(before > 0, 100.0 * (1.0 - np.sqrt(tot[:, j] / before)), 0.0)
     rule4 = shrink >= min_shrink_pct
-    return float(np.mean(best & rule1 & rule2 & rule3 & rule4))
+    return float(np.mean(best & rule2 & rule3 & rule4))
 
 
 def kinematic_confidence(measurement: Mapping[str, Any], /, *, min_deviation: float = 0.01
@@ -1168,9 +1176,7 @@ def _confidence(best: Mapping[str, Any], ranking: Sequence[Mapping[str, Any]],
         np.array([p["sse_after_N2"] for p in pt]),
         np.array([p["sse"] for p in cur_gap["per_trial"]]),
         np.array([p["floor_var_N4"] for p in pt]), np.array([p["scatter_var_N4"] for p in pt]),
-        [tr.height for tr in prob.heldout], shared=floor.per_trial["shared"],
-        estimation=floor.per_trial["estimation"], structured_sd=floor.structured_sd,
-        n_ident=floor.n_ident, z=settings.z, min_shrink_pct=settings.min_shrink_pct,
+        [tr.height for tr in prob.heldout], n_ident=floor.n_ident, z=settings.z, min_shrink_pct=settings.min_shrink_pct,
         resamples=settings.confidence_resamples, seed=settings.seed)
     return conf, CONFIDENCE_METHOD
 
@@ -1484,5 +1490,5 @@ def _where(located: Mapping[str, Any]) -> dict[str, Any]:
 
 __all__ = ["TrialData", "Settings", "settings", "SHIFT_STEP_S", "Simulator", "relative_scales", "Fit", "fit",
            "gap_measures", "locate", "Problem", "rank", "selected", "diagnose",
-           "model_bands", "eval_masks", "sample_keys", "heldout_floor", "selection_confidence",
+           "model_bands", "eval_masks", "sample_keys", "sample_offsets", "heldout_floor", "selection_confidence",
            "kinematic_confidence", "unexplained_gap", "named", "CONFIDENCE_METHOD"]

@@ -267,7 +267,8 @@ class GapFloor:
     quantisation, the body's repetition scatter, sampling and impact-instant alignment),
     which no deterministic model of the height can remove. The split is the leave-one-out
     one: ``c_i = r_i . rbar_{-i}`` (the trial's residual against the mean of the other
-    repetitions of its height, on the samples they share, matched by sample index) has
+    repetitions of its height, on the samples they share, each residual delayed onto one
+    time grid by its sub-sample impact instant, :func:`gap_floor`) has
     expectation ``|mu - m|^2``; ``sse_i - c_i`` has expectation ``E|e_i|^2``.
 
     Attributes
@@ -296,11 +297,14 @@ class GapFloor:
     n_ident : int
     per_trial : dict of ndarray
         Held-out order: ``sse`` (N^2), ``shared`` (``c_i``), ``estimation`` (N^2, the
-        trial's share of ``estimation_sse``), ``group`` (height index).
+        trial's share of ``estimation_sse``), ``group`` (height index), ``offset``
+        (sub-sample position of its samples, samples).
     groups : tuple of dict
         Per height: ``height``, ``members`` (indices), ``keys`` (shared sample indices),
         ``dev`` (deviations from the height's mean residual, ``n_h x K_h``), ``n``,
-        ``tr_s`` and ``tr_s2`` (``tr Sigma``, ``tr Sigma^2`` estimates, N^2 and N^4).
+        ``tr_s`` and ``tr_s2`` (``tr Sigma``, ``tr Sigma^2`` estimates, N^2 and N^4),
+        ``grid`` (first key and length of the padded time grid the residuals and a
+        model change are compared on).
     noise : NoiseFloor
     """
 
@@ -371,7 +375,7 @@ class GapFloor:
             g = self.groups[int(grp[i])]
             q = white
             if g["n"] >= 2:
-                dc = d[np.isin(np.asarray(k), g["keys"])]
+                dc = _on_grid(d, np.asarray(k), float(self.per_trial["offset"][i]), g)
                 q_struct = float(np.sum((g["dev"] @ dc) ** 2)) / (g["n"] - 1)
                 wc = s2t * float(np.sum(dc ** 2))
                 vs[i] = max(q_struct - wc, 0.0)
@@ -433,6 +437,31 @@ def shrink_threshold_floor(v, v_scatter, /, *, n_ident: int, z: float = 3.0) -> 
     return float(2.0 * z * np.sqrt(np.sum(v) + np.sum(np.sqrt(vs)) ** 2 / n_ident))
 
 
+_PAD = 32
+"""Zero samples either side of a height's key range for the band-limited delay (its
+kernel's tails decay as 1/n: the circular wrap stays negligible)."""
+
+
+def _delay(x: np.ndarray, shift: float, /) -> np.ndarray:
+    """``x`` delayed by ``shift`` samples, band-limited (``len(x)`` odd: no Nyquist bin, so
+    the all-pass is exactly unitary and the energy is kept)."""
+    if shift == 0.0:
+        return x
+    w = 2.0 * np.pi * np.fft.rfftfreq(x.size)
+    return np.fft.irfft(np.fft.rfft(x) * np.exp(-1j * w * shift), x.size)
+
+
+def _on_grid(values: np.ndarray, keys: np.ndarray, offset: float, group: dict, /
+             ) -> np.ndarray:
+    """A trial's ``values`` at ``keys`` on its height's common time grid: placed on the
+    padded key range, delayed by its sub-sample ``offset`` (sample ``k`` is at
+    ``k + offset``), read at the height's shared keys."""
+    lo, n = group["grid"]
+    x = np.zeros(n)
+    x[np.asarray(keys) - lo] = values
+    return _delay(x, offset)[np.asarray(group["keys"]) - lo]
+
+
 def _tr_sigma2(dev: np.ndarray) -> float:
     """Unbiased (Gaussian) estimate of tr(Sigma^2) from ``n >= 3`` centred rows, N^4."""
     n = dev.shape[0]
@@ -442,7 +471,8 @@ def _tr_sigma2(dev: np.ndarray) -> float:
 
 
 def gap_floor(residuals: Sequence, keys: Sequence, groups: Sequence, /, *,
-              noise: NoiseFloor, n_ident: int, z: float = 3.0) -> GapFloor:
+              noise: NoiseFloor, n_ident: int, z: float = 3.0,
+              offsets: Sequence[float] | None = None) -> GapFloor:
     """The calibrated held-out gap floor of one model (see :class:`GapFloor`).
 
     Parameters
@@ -450,9 +480,7 @@ def gap_floor(residuals: Sequence, keys: Sequence, groups: Sequence, /, *,
     residuals : sequence of array_like
         Per held-out trial, measured - model at its evaluation samples, N.
     keys : sequence of array_like of int
-        Their sample indices ``round(t * rate)`` relative to the impact (repetitions of a
-        height are matched by index: the model carries each trial's own sub-sample
-        instants, so the residuals need no interpolation).
+        Their sample indices ``round(t * rate)`` relative to the impact.
     groups : sequence
         Per trial its group (the drop height, m).
     noise : NoiseFloor, keyword-only
@@ -460,6 +488,14 @@ def gap_floor(residuals: Sequence, keys: Sequence, groups: Sequence, /, *,
     n_ident : int, keyword-only
         Identification repetitions the model was fitted on.
     z : float, keyword-only
+    offsets : sequence of float, keyword-only
+        Per trial, where its samples lie between the key grid's points: sample ``k`` is at
+        ``(k + offset) / rate`` after the impact, ``|offset| <= 0.5``. The repetitions of
+        a height are compared on one time grid: each residual is delayed by its offset
+        (band-limited, an all-pass on a zero-padded grid, so its energy is kept) before
+        the leave-one-out split. Matched by index instead, a model's misfit at high
+        frequency (the plate's ringing) differs between repetitions by the impacts'
+        sub-sample instants and would count as repetition scatter. None: all 0.
 
     Raises
     ------
@@ -478,6 +514,10 @@ def gap_floor(residuals: Sequence, keys: Sequence, groups: Sequence, /, *,
         if r.shape != k.shape:
             raise ModelError(f"trial {i}: residual has {r.size} samples, keys {k.size}",
                              field="keys")
+    offs = np.zeros(len(rs)) if offsets is None else np.asarray(offsets, dtype=float)
+    if offs.shape != (len(rs),) or not np.all(np.abs(offs) <= 0.5 + 1e-9):
+        raise ModelError(f"need one offset in [-0.5, 0.5] samples per trial, got "
+                         f"{np.ravel(offs)[:4]!r}", field="offsets")
     s2 = noise.sigma ** 2
     nt = len(rs)
     sse = np.array([float(np.sum(r ** 2)) for r in rs])
@@ -493,11 +533,14 @@ def gap_floor(residuals: Sequence, keys: Sequence, groups: Sequence, /, *,
         common = ks[mem[0]]
         for i in mem[1:]:
             common = np.intersect1d(common, ks[i])
+        spans = [(int(ks[i].min()), int(ks[i].max())) for i in mem if ks[i].size]
+        lo = min((a for a, _ in spans), default=0)
+        hi = max((b for _, b in spans), default=0)
         g = {"height": h, "members": tuple(mem), "keys": common, "n": len(mem),
              "dev": np.zeros((len(mem), common.size)), "tr_s": float("nan"),
-             "tr_s2": float("nan")}
+             "tr_s2": float("nan"), "grid": (lo - _PAD, (hi - lo + 2 * _PAD) | 1)}
         if len(mem) >= 2 and common.size:
-            R = np.array([rs[i][np.isin(ks[i], common)] for i in mem])
+            R = np.array([_on_grid(rs[i], ks[i], float(offs[i]), g) for i in mem])
             tot = R.sum(axis=0)
             n = len(mem)
             for a, i in enumerate(mem):
@@ -532,7 +575,7 @@ def gap_floor(residuals: Sequence, keys: Sequence, groups: Sequence, /, *,
                     structured_sd=float(np.sqrt(var_u + sd_est ** 2)), z=float(z),
                     n_ident=int(n_ident),
                     per_trial={"sse": sse, "shared": shared, "estimation": est,
-                               "group": gid, "n": nn},
+                               "group": gid, "n": nn, "offset": offs},
                     groups=tuple(out_groups), noise=noise)
 
 

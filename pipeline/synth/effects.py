@@ -11,7 +11,9 @@ sets parameters explicitly (keys as in :data:`EFFECTS` ``params``), optionally w
 effects, outside the diagnosis library, for testing how the diagnosis reports a gap it cannot name.
 
 ``plate_dynamics`` is the exception: it is ON (s = 1) unless set to 0, because the lab's
-plate is never rigid; ``s`` scales the plate's compliance (f_n = f_insitu / sqrt(s)).
+plate is never rigid; ``s`` scales the plate's compliance (f_n = f_insitu / sqrt(s)), and
+its datasheet with it: a softer or stiffer plate, as documented (``plate_parameters`` is the
+in-situ plate departing from its datasheet).
 """
 
 from __future__ import annotations
@@ -61,7 +63,7 @@ def _lin(neutral: float, clear: float, s: float) -> float:
 EFFECTS: dict[str, Effect] = {e.name: e for e in (
     Effect("plate_dynamics",
            "the surface is the SDOF top plate on its sensors (off: rigid ground); strength "
-           "scales the plate's compliance",
+           "scales the plate's compliance, its datasheet's with it",
            lambda s: {"compliance_factor": s}),
     Effect("plate_parameters",
            "in-situ top-plate frequency, damping and mass differ from the datasheet "

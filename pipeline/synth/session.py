@@ -42,7 +42,7 @@ from ..progress import progress
 from . import dynamics as dyn
 from .effects import SAMPLE_EFFECTS, resolve
 
-GENERATOR_VERSION = "2"
+GENERATOR_VERSION = "3"
 """Bumped whenever the same seed would give different files."""
 
 DEFAULT_TESTS: dict[str, float] = {"T01": 0.3, "T02": 0.5, "T03": 0.7, "T04": 0.9, "T05": 1.1}
@@ -337,6 +337,17 @@ def _draw(plan: _TrialPlan, cfg: SynthConfig, eff: dict[str, dict[str, float]],
     ly = min(max(d["head_xy_mm"][1] + dist * math.sin(ang), 20.0), cfg.plate_size_mm[1] - 20)
     d["limb_xy_mm"] = (lx, ly)
     d["noise_seed"] = int(rng.integers(0, 2**63 - 1))
+
+
+def _plate_datasheet(cfg: SynthConfig, eff: dict[str, dict[str, float]]) -> dict[str, float]:
+    """The plate as its datasheet (session.toml) gives it. ``plate_dynamics`` at strength
+    ``s`` is a plate ``s`` times as compliant as the reference, as built and documented
+    (f_n / sqrt(s), same damping ratio and top mass): how far the in-situ plate departs
+    from its datasheet is ``plate_parameters``' alone."""
+    pd = eff.get("plate_dynamics")
+    comp = pd["compliance_factor"] if pd else 1.0
+    return {"natural_frequency_hz": cfg.plate_frequency_hz / math.sqrt(comp),
+            "damping_ratio": cfg.plate_damping_ratio, "top_mass_kg": cfg.plate_top_mass_kg}
 
 
 def _plate_insitu(cfg: SynthConfig, eff: dict[str, dict[str, float]]) -> dict[str, Any]:
@@ -684,7 +695,8 @@ def mocap_csv_text(markers: Mapping[str, np.ndarray], /, *, cfg: SynthConfig) ->
     return "\r\n".join(rows) + "\r\n"
 
 
-def _session_toml(name: str, notes: str, cfg: SynthConfig) -> str:
+def _session_toml(name: str, notes: str, cfg: SynthConfig, datasheet: dict[str, float]
+                  ) -> str:
     return (
         "[session]\n"
         f"name = {json.dumps(name)}\n"
@@ -693,9 +705,9 @@ def _session_toml(name: str, notes: str, cfg: SynthConfig) -> str:
         f"mass_kg = {cfg.dummy_mass_kg!r}\n\n"
         "[plate]\n"
         f"model = {json.dumps(cfg.plate_model)}\n"
-        f"natural_frequency_hz = {cfg.plate_frequency_hz!r}\n"
-        f"damping_ratio = {cfg.plate_damping_ratio!r}\n"
-        f"top_mass_kg = {cfg.plate_top_mass_kg!r}\n"
+        f"natural_frequency_hz = {datasheet['natural_frequency_hz']!r}\n"
+        f"damping_ratio = {datasheet['damping_ratio']!r}\n"
+        f"top_mass_kg = {datasheet['top_mass_kg']!r}\n"
         "surface_z_m = 0.0\n\n"
         "[mocap]\n"
         f"rate_hz = {cfg.mocap_rate_hz!r}\n"
@@ -821,7 +833,7 @@ def generate(out_dir: str | os.PathLike, /, *, seed: int = 2017,
         notes = (f"Synthetic session from pipeline synth (generator {GENERATOR_VERSION}), seed "
                  f"{seed}. Dummy dropped head-first; {len(plans)} trials. Ground truth in "
                  "truth.json (not read by the pipeline).")
-        (tmp / "session.toml").write_text(_session_toml(sname, notes, cfg), encoding="utf-8")
+        (tmp / "session.toml").write_text(_session_toml(sname, notes, cfg, _plate_datasheet(cfg, eff)), encoding="utf-8")
         truth = {
             "generator": "pipeline.synth", "generator_version": GENERATOR_VERSION,
             "package_version": __version__, "seed": seed, "format": fmt,
@@ -834,9 +846,7 @@ def generate(out_dir: str | os.PathLike, /, *, seed: int = 2017,
                                "noise) is made whatever the effects, so sessions with one "
                                "seed and different effects have the same trials"),
             "effects": eff, "effects_on": on, "plate_in_situ": plate,
-            "plate_datasheet": {"natural_frequency_hz": cfg.plate_frequency_hz,
-                                "damping_ratio": cfg.plate_damping_ratio,
-                                "top_mass_kg": cfg.plate_top_mass_kg},
+            "plate_datasheet": _plate_datasheet(cfg, eff),
             "body_nominal": {"mass_kg": cfg.head_mass_kg,
                              "frequency_hz": cfg.head_frequency_hz,
                              "damping_ratio": cfg.head_damping_ratio,
