@@ -210,7 +210,15 @@ class IdentifyConfig:
     bilinear_popsize: int = 20
     """Population per restart = popsize x 7 parameters."""
     bilinear_maxiter: int = 300
-    """Largest number of differential-evolution generations per restart."""
+    """Largest number of differential-evolution generations per restart (the joint
+    identification's, pipeline.model.predict; identify's run ``bilinear_generations``)."""
+    bilinear_generations: int = 20
+    """Differential-evolution generations of each identify restart (at most
+    ``bilinear_maxiter``) before its polish: the basin a restart ends in is settled by
+    then (sample session and benchmark), the Nelder-Mead polish does the rest."""
+    bilinear_polish_starts: int = 4
+    """Best distinct members of each restart's last generation polished by Nelder-Mead
+    (no two within 15 % of every coordinate's range); the restart keeps the best."""
     exact_cost: bool = True
     """Evaluate eq. 7 (the fit to the data) on the exact sampler (pipeline/model/exact.py:
     the converged solution of the monolithic model, issue 16) rather than on the kernel at

@@ -223,6 +223,70 @@ def test_parallel_and_serial_paths_agree():
     assert_allclose(big, small, rtol=0, atol=1e-12)
 
 
+def test_one_plate_batch_equals_sets_alone():
+    # one plate and step: the batch shares its separated mode (exact._shared_separated);
+    # alone, each set makes its own. Same operations on the same numbers: equal exactly,
+    # on the serial and the parallel loop.
+    P = _paper_sets(60, seed=12, bilinear=True)
+    for k, v in _plate(mf=15.0, ff=370.0, zf=0.01).items():
+        if k.startswith("surface_"):
+            P[k] = np.full(60, v)
+    t = T[T >= 0]
+    u0, first = exact._shared_separated(
+        exact.kernel.pack_params(P, rigid=False, bilinear=True, hunt=False, two_body=False,
+                                 sensor=False, caller="test")[0],
+        np.full(60, 1e-3), np.arange(60) % 3 + 1, rigid=False, two_body=False, sensor=False)
+    assert sorted(set(u0)) == [0, 1, 2] and len(first) == 3
+    for serial_below in (exact.SERIAL_BELOW, 2):
+        both = exact.sample_batch(P, sample_times=t, return_samples=True, body="bilinear",
+                                  serial_below=serial_below).samples
+        alone = np.vstack([exact.sample_batch({k: v[i:i + 1] for k, v in P.items()},
+                                              sample_times=t, return_samples=True,
+                                              body="bilinear").samples for i in range(60)])
+        assert_allclose(both, alone, rtol=0, atol=0)
+
+
+def test_sampler_equals_sample_batch_and_refuses_alike():
+    # the prepared quick path (exact.Sampler) runs the same batch as sample_batch
+    P = _paper_sets(40, seed=13, bilinear=True)
+    plate = {k: v for k, v in _plate(mf=15.0, ff=370.0, zf=0.01, h=0.5).items()
+             if k.startswith("surface_") or k == "impact_velocity"}
+    body = {k: P[k] for k in exact.Sampler.VARYING}
+    t = T[T >= 0]
+    meas = np.linspace(0.0, 300.0, t.size)
+    s = exact.Sampler(plate, sample_times=t, body="bilinear", measured=meas)
+    for lo, hi in ((0, 1), (1, 17), (17, 40)):   # the first call checks, the rest reuse
+        part = {k: v[lo:hi] for k, v in body.items()}
+        got = s(part, return_samples=True)
+        ref = exact.sample_batch({**plate, **part}, sample_times=t, body="bilinear",
+                                 measured=meas, return_samples=True)
+        assert_allclose(got.rss, ref.rss, rtol=0, atol=0)
+        assert_allclose(got.samples, ref.samples, rtol=0, atol=0)
+    assert s._template is not None
+    with pytest.raises(ModelError, match=r"mass must be a positive finite number \(kg\), got -0.1"):
+        s({**{k: v[:1] for k, v in body.items()}, "mass": np.array([-0.1])})
+
+
+def test_sampler_stop_above_keeps_every_set_below_it():
+    # sets whose RSS exceeds their stop value may stop early: below it the RSS is exact,
+    # above it the returned value lies between the stop value and the full RSS
+    P = _paper_sets(120, seed=14, bilinear=False)
+    plate = {k: v for k, v in _plate(mf=15.0, ff=370.0, zf=0.01, h=0.5).items()
+             if k.startswith("surface_") or k == "impact_velocity"}
+    body = {k: P[k] for k in ("mass", "stiffness", "damping")}
+    t = T[T >= 0]
+    meas = np.linspace(0.0, 300.0, t.size)
+    s = exact.Sampler(plate, sample_times=t, measured=meas)
+    full = s(body).rss
+    stop = np.full(120, np.quantile(full, 0.4))
+    got = s(body, stop_above=stop).rss
+    keep = full <= stop
+    assert 30 < keep.sum() < 90
+    assert_allclose(got[keep], full[keep], rtol=0, atol=0)
+    assert np.all(got[~keep] > stop[~keep]) and np.all(got[~keep] <= full[~keep])
+    assert np.mean(got[~keep] < full[~keep]) > 0.5     # most of them stopped early
+
+
 def test_refusals_name_what_was_expected():
     p = _plate()
     with pytest.raises(ModelError, match="contact must be 'kelvin_voigt' or 'hunt_crossley'"):

@@ -85,6 +85,76 @@ def test_grid_search_finds_grid_node_and_is_chunk_independent():
     assert prof[1].argmin() == 13 and prof[1].shape == (len(axes[1]),)
 
 
+class _Partial:
+    """A bowl summed over three non-negative terms, with the exact cost's early stop:
+    ``bounded`` returns the sum so far once it passes ``stop_above`` (a lower bound)."""
+
+    def __init__(self, target_si):
+        self.target = target_si
+        self.stopped = 0
+
+    def terms(self, p):
+        return [((np.asarray(p[k]) - v) / v) ** 2 for k, v in self.target.items()]
+
+    def __call__(self, p):
+        return sum(self.terms(p))
+
+    def bounded(self, p, stop_above):
+        acc = np.zeros(np.shape(stop_above))
+        done = np.zeros(acc.shape, bool)
+        for t in self.terms(p):
+            acc = np.where(done, acc, acc + t)
+            done |= acc > stop_above
+        self.stopped += int(done.sum())
+        return acc
+
+
+def test_pruned_grid_search_equals_the_exhaustive_one():
+    sp = lin_space()
+    axes = (ident.grid_axis(0.25, 1.0, 0.05), ident.grid_axis(5, 200, 5.0),
+            ident.grid_axis(0.01, 0.70, 0.03))
+    target = {k: float(v[0]) for k, v in
+              sp.to_kernel(np.array([[0.61, 73.0, 0.27]])).items()}   # between nodes
+    full = ident.grid_search(sp, axes, quad_eval(target), chunk=500)
+    ev = _Partial(target)
+    two = ident.grid_search(sp, axes, ev, chunk=500,
+                            mapper=_TwoWorkers())
+    one = ident.grid_search(sp, axes, _Partial(target), chunk=173)
+    assert ev.stopped > 0.5 * full.cost.size       # most sets stopped early
+    for g in (one, two):
+        assert g.best_index == full.best_index
+        assert_allclose(g.best_cost, full.best_cost, rtol=0, atol=0)
+        for a, b in zip(g.profiles(), full.profiles()):
+            assert_allclose(a, b, rtol=0, atol=0)
+        kept = np.isfinite(g.cost)
+        assert 0 < kept.sum() < g.cost.size
+        assert_allclose(g.cost[kept], full.cost[kept], rtol=0, atol=0)
+        assert np.all(full.cost[~kept] > full.best_cost)
+
+
+class _TwoWorkers:
+    """A mapper that runs two units at a time (in this process): the batches' bounds."""
+
+    workers = 2
+
+    def __call__(self, fn, items):
+        return [fn(x) for x in items]
+
+
+def test_distinct_best_takes_separated_low_points():
+    pts = np.array([[0.0, 0.0], [0.01, 0.0], [0.5, 0.5], [0.52, 0.9], [1.0, 1.0]])
+    costs = np.array([1.0, 0.5, 2.0, 3.0, np.nan])
+    got = ident.search.distinct_best(pts, costs, np.zeros(2), np.ones(2), k=3,
+                                     separation=0.15)
+    assert_allclose(np.array(got), pts[[1, 2, 3]], rtol=0, atol=0)
+    one = ident.search.distinct_best(pts, costs, np.zeros(2), np.ones(2), k=5,
+                                     separation=0.6)
+    assert_allclose(np.array(one), pts[[1, 3]], rtol=0, atol=0)   # only two that far apart
+    with pytest.raises(ModelError, match="need k >= 1 and one cost per point"):
+        ident.search.distinct_best(pts, costs[:2], np.zeros(2), np.ones(2), k=1,
+                                   separation=0.1)
+
+
 def test_grid_search_rejects_wrong_length():
     sp = lin_space()
     axes = (np.array([0.5]), np.array([50.0, 60.0]), np.array([0.1]))

@@ -28,8 +28,10 @@ dt = 1e-5 s over the paper's ranges, issue 16); here there is none.
 Steps: a set's sample instants must be evenly spaced (spacing ``D``); the internal step is
 ``D / M`` with the smallest ``M`` for which the mechanical modes turn by at most
 :data:`MAX_TURN` rad per step (events are searched per step). ``expm(A_m h)`` is computed
-once per set and mode (scaling and squaring of a Taylor series), so a step costs one small
-matrix-vector product whatever the frequencies (the sensor's fast poles included).
+once per set and mode (scaling and squaring of a Taylor series; the separated mode once per
+batch and step when every set has the same plate, torso and sensor: an identification
+batch), so a step costs one small matrix-vector product whatever the frequencies (the
+sensor's fast poles included).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -432,7 +435,7 @@ def _events(W, WC, act, row, mode, kb, cb, rigid, clip, two_body, g, ix):
             act[e] = 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _value(w, wc, z):
     return _dot(w, z) + wc
 
@@ -545,46 +548,41 @@ def _law_extra(z, dz, q, rigid, ix):
 
 
 @njit(cache=True)
-def _one(row, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_meas,
-         samples, rec, ix, n):
-    """Sample one parameter set; returns the RSS against ``meas`` (inf if not finite)."""
-    z = np.zeros(n)
-    z1 = np.zeros(n)
-    dz0 = np.zeros(n)
-    dz1 = np.zeros(n)
-    ze = np.zeros(n)
+def _one(row_in, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_meas,
+         samples, rec, ix, n, ws, u0, sA, sB, sd, snrm, sPhi, stop):
+    """Sample one parameter set; returns the RSS against ``meas`` (inf if not finite; the
+    partial sum, a lower bound, as soon as it exceeds ``stop``).
+
+    ``ws``: the scratch arrays (:func:`_work`, reset here); ``u0 >= 0``: the separated
+    mode's system, balancing and step matrix are ``sA[u0], sB[u0], sd[u0], snrm[u0],
+    sPhi[u0]`` (:func:`_separated`), else they are made here when first needed."""
+    (z, z1, dz0, dz1, ze, A, Phi, have, Bm, dm, nrmv, v1, v2, P, tmp, term, W, WA, WC, act,
+     wl, wh, k1, k2, k3, k4, yw, rowc, gc, dc) = ws
+    for i in range(rowc.shape[0]):  # the set's parameters, contiguous
+        rowc[i] = row_in[i]
+    row = rowc
+    for i in range(n):  # (the rest is written before it is read)
+        z[i] = 0.0
+    for i in range(6):
+        have[i] = 0
     z[ix[0] + 1] = row[_V0]
     if two_body:
         z[ix[1] + 1] = row[_V0]
     z[n - 1] = 1.0
-    A = np.zeros((6, n, n))
-    Phi = np.zeros((6, n, n))
-    have = np.zeros(6, np.int64)
-    Bm = np.zeros((6, n, n))
-    dm = np.ones((6, n))
-    nrmv = np.zeros(6)
-    v1 = np.zeros(n)
-    v2 = np.zeros(n)
-    P = np.zeros((n, n))
-    tmp = np.zeros((n, n))
-    term = np.zeros((n, n))
-    W = np.zeros((5, n))
-    WA = np.zeros((5, n))
-    WC = np.zeros(5)
-    act = np.zeros(5, np.int64)
-    wl = np.zeros(n)
-    wh = np.zeros(n)
-    k1 = np.zeros(n)
-    k2 = np.zeros(n)
-    k3 = np.zeros(n)
-    k4 = np.zeros(n)
-    yw = np.zeros(n)
+    if u0 >= 0:  # the separated mode, shared by the batch (the same system and step)
+        A[0] = sA[u0]
+        Bm[0] = sB[u0]
+        dm[0] = sd[u0]
+        nrmv[0] = snrm[u0]
+        Phi[0] = sPhi[u0]
+        have[0] = 1
     h = D / M
     kb = False
     cb = abs(row[_V0]) > row[_VBL]
     mode = _contact_mode(kb, cb)          # first contact: closing at delta = 0
     ev_key = -1
     fresh = True
+    cached = False  # gc, dc: the event functions' values and rates at the step's start
     rss = 0.0
     k0 = 0
     while k0 < K and t_first + k0 * D < 0.0:  # before contact: the tared plate at rest
@@ -602,8 +600,9 @@ def _one(row, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_mea
     total = J + (K - k0 - 1) * M
     step = -1
     while step < total:
-        _ensure(mode, A, Phi, have, row, rigid, two_body, sensor, g, ix, h, tmp, term, wh,
-                Bm, dm, nrmv)
+        if have[mode] == 0:  # (the check outside the call: a call costs ~0.1 us)
+            _ensure(mode, A, Phi, have, row, rigid, two_body, sensor, g, ix, h, tmp, term,
+                    wh, Bm, dm, nrmv)
         left = tau0 if step < 0 else h
         full = step >= 0
         n_ev = 0
@@ -620,9 +619,11 @@ def _one(row, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_mea
             if n_ev > 64:  # a pathological chatter: accept the rest of the step
                 for i in range(n):
                     z[i] = z1[i]
+                cached = False
                 break
             key = mode * 4 + (2 if kb else 0) + (1 if cb else 0)
             if ev_key != key:  # the event functions of this mode and branch
+                cached = False
                 _events(W, WC, act, row, mode, kb, cb, rigid, clip, two_body, g, ix)
                 ev_key = key
                 for e in range(5):  # the functions' rates: (W A) . z in a linear mode
@@ -646,22 +647,26 @@ def _one(row, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_mea
             for e in range(5):
                 if act[e] == 0:
                     continue
-                g0 = _value(W[e], WC[e], z)
-                g1 = _value(W[e], WC[e], z1)
-                if need_dz:
-                    d0 = _dot(W[e], dz0)
-                    d1 = _dot(W[e], dz1)
+                law = q_law != 0.0 and clip and ((e == 0 and 1 <= mode <= 4)
+                                                 or (e == 1 and mode == 0))
+                if cached:  # the start is the last step's end: its values, unchanged
+                    g0 = gc[e]
+                    d0 = dc[e]
                 else:
-                    d0 = _dot(WA[e], z)
-                    d1 = _dot(WA[e], z1)
-                if q_law != 0.0 and clip and ((e == 0 and 1 <= mode <= 4)
-                                              or (e == 1 and mode == 0)):
-                    a0, b0 = _law_extra(z, dz0, q_law, rigid, ix)   # Hunt-Crossley law
+                    g0 = _value(W[e], WC[e], z)
+                    d0 = _dot(W[e], dz0) if need_dz else _dot(WA[e], z)
+                    if law:
+                        a0, b0 = _law_extra(z, dz0, q_law, rigid, ix)   # Hunt-Crossley law
+                        g0 += a0
+                        d0 += b0
+                g1 = _value(W[e], WC[e], z1)
+                d1 = _dot(W[e], dz1) if need_dz else _dot(WA[e], z1)
+                if law:
                     a1, b1 = _law_extra(z1, dz1, q_law, rigid, ix)
-                    g0 += a0
-                    d0 += b0
                     g1 += a1
                     d1 += b1
+                gc[e] = g1
+                dc[e] = d1
                 scale = abs(g0) + abs(g1) + (abs(d0) + abs(d1)) * left + 1e-300
                 if e == 2:  # the branch functions' signs follow the flags (the state
                     sg = 1.0 if kb else -1.0  # machine), never a value at round-off
@@ -697,7 +702,9 @@ def _one(row, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_mea
             if which < 0:
                 for i in range(n):
                     z[i] = z1[i]
+                cached = True
                 break
+            cached = False
             fresh = True  # an event: the derivative at the next start is recomputed
             if best > 0.0 and q != 0.0:
                 _rk4(A[mode], z, best, ze, q, row, rigid, sensor, ix, k1, k2, k3, k4, yw)
@@ -736,8 +743,9 @@ def _one(row, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_mea
                 if mode != 5:
                     mode = _settle(z, row, mode > 0, kb, cb, rigid, clip, two_body, g, ix,
                                    wl, wh, which >= 3)
-            _ensure(mode, A, Phi, have, row, rigid, two_body, sensor, g, ix, h, tmp, term,
-                    wh, Bm, dm, nrmv)
+            if have[mode] == 0:
+                _ensure(mode, A, Phi, have, row, rigid, two_body, sensor, g, ix, h, tmp,
+                        term, wh, Bm, dm, nrmv)
             full = False
             if left <= 1e-15 * h:
                 break
@@ -751,33 +759,98 @@ def _one(row, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_mea
                 if have_meas:
                     r = meas[kk] - y
                     rss += r * r
+                    if rss > stop:  # above what the caller can use: a lower bound
+                        return rss
     for i in range(n):
         if not math.isfinite(z[i]):
             return math.inf
     return rss if math.isfinite(rss) else math.inf
 
 
+@njit(cache=True)
+def _work(n):
+    """The scratch arrays of :func:`_one` (one set at a time per thread)."""
+    return (np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
+            np.zeros((6, n, n)), np.zeros((6, n, n)), np.zeros(6, np.int64),
+            np.zeros((6, n, n)), np.ones((6, n)), np.zeros(6), np.zeros(n), np.zeros(n),
+            np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((5, n)),
+            np.zeros((5, n)), np.zeros(5), np.zeros(5, np.int64), np.zeros(n), np.zeros(n),
+            np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n),
+            np.zeros(len(_FIELDS)), np.zeros(5), np.zeros(5))
+
+
+@njit(cache=True)
+def _separated(par, rigid, two_body, sensor, g, D, M, first, ix, n):
+    """The separated mode's system, balancing and step matrix for the sets ``first[u]``
+    (one per distinct separated system and step; see :func:`_shared_separated`)."""
+    U = first.shape[0]
+    A0 = np.zeros((U, n, n))
+    B0 = np.zeros((U, n, n))
+    d0 = np.ones((U, n))
+    nrm0 = np.zeros(U)
+    Phi0 = np.zeros((U, n, n))
+    tmp = np.zeros((n, n))
+    term = np.zeros((n, n))
+    for u in range(U):
+        j = first[u]
+        row = par[:, j]
+        _system(A0[u], row, False, False, False, rigid, two_body, sensor, g, ix)
+        nrm0[u] = _balance(A0[u], B0[u], d0[u])
+        _expm(B0[u], d0[u], nrm0[u], D[j] / M[j], Phi0[u], tmp, term)
+    return A0, B0, d0, nrm0, Phi0
+
+
+BLOCK = 32
+"""Most sets per unit of the parallel loop (its scratch arrays are made once per unit;
+small batches get smaller units, at least two per thread)."""
+
+
 @njit(cache=True, parallel=True)
 def _run_parallel(par, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_meas,
-                  samples, rec, ix, n, rss):
+                  samples, rec, ix, n, rss, u0, A0, B0, d0, nrm0, Phi0, blk, stop):
     # K: samples per set (a set's rows of meas/samples beyond K[j] are not touched)
     nm = meas.shape[0]
-    for j in prange(par.shape[1]):
-        jm = np.int64(j) % nm
-        js = np.int64(j) if rec else np.int64(0)
-        rss[j] = _one(par[:, j], rigid, two_body, sensor, clip, g, t_first[j], D[j], K[j],
-                      M[j], meas[jm], have_meas, samples[js], rec, ix, n)
+    ns = par.shape[1]
+    for b in prange((ns + blk - 1) // blk):
+        ws = _work(n)
+        for j in range(b * blk, min(ns, (b + 1) * blk)):
+            jm = np.int64(j) % nm
+            js = np.int64(j) if rec else np.int64(0)
+            rss[j] = _one(par[:, j], rigid, two_body, sensor, clip, g, t_first[j], D[j], K[j],
+                          M[j], meas[jm], have_meas, samples[js], rec, ix, n, ws, u0[j], A0,
+                          B0, d0, nrm0, Phi0, stop[j])
 
 
 @njit(cache=True)
 def _run_serial(par, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, have_meas,
-                samples, rec, ix, n, rss):
+                samples, rec, ix, n, rss, u0, A0, B0, d0, nrm0, Phi0, blk, stop):
     nm = meas.shape[0]
+    ws = _work(n)
     for j in range(par.shape[1]):
         jm = np.int64(j) % nm
         js = np.int64(j) if rec else np.int64(0)
         rss[j] = _one(par[:, j], rigid, two_body, sensor, clip, g, t_first[j], D[j], K[j],
-                      M[j], meas[jm], have_meas, samples[js], rec, ix, n)
+                      M[j], meas[jm], have_meas, samples[js], rec, ix, n, ws, u0[j], A0, B0,
+                      d0, nrm0, Phi0, stop[j])
+
+
+def _shared_separated(par: np.ndarray, D: np.ndarray, M: np.ndarray, *, rigid: bool,
+                      two_body: bool, sensor: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Per set, the index of its separated mode among the batch's distinct ones (-1: its
+    own), and the first set of each distinct one.
+
+    The separated system reads only the plate, torso and sensor rows (and the head mass
+    through the neck), and the step is ``D / M``: when those are the same in every set
+    (an identification batch: one plate, one trial) the sets differ only in ``M``, and
+    the few distinct step matrices are made once for the batch instead of once per set.
+    Otherwise every set makes its own (``u0 = -1``)."""
+    rows = [_MF, _KF, _CF, _FC] + ([_MH, _MT, _KN, _CN] if two_body else [])
+    key = par[rows]
+    n_sets = par.shape[1]
+    if n_sets < 2 or not (np.all(key == key[:, :1]) and np.all(D == D[0])):
+        return np.full(n_sets, -1, np.int64), np.zeros(0, np.int64)
+    _, first, inv = np.unique(M, return_index=True, return_inverse=True)
+    return inv.astype(np.int64).ravel(), first.astype(np.int64)
 
 
 # --------------------------------------------------------------------------- interface
@@ -794,32 +867,41 @@ SERIAL_BELOW = 256
 """Batches with fewer sets run on one thread (the parallel region's wake-up costs more)."""
 
 
-def _max_mech_omega(par: np.ndarray, *, rigid: bool, two_body: bool) -> np.ndarray:
-    """An upper bound (rad/s) of the mechanical modes' frequencies of every set (Gershgorin
-    on the stiffest contact branch: ``sum_j |K_ij| / M_i``)."""
-    k = np.maximum(par[_K1], np.where(np.isfinite(par[_XBL]), par[_AK] * par[_K1], par[_K1]))
-    c = np.maximum(par[_C1], np.where(np.isfinite(par[_VBL]), par[_AC] * par[_C1], par[_C1]))
-    kn = par[_KN] if two_body else 0.0
-    cn = par[_CN] if two_body else 0.0
-    head = (2 * k + 2 * kn) / par[_MH]
-    headc = (2 * c + 2 * cn) / par[_MH]
-    w2 = head
-    wc = headc
-    if not rigid:
-        w2 = np.maximum(w2, (2 * k + par[_KF]) / par[_MF])
-        wc = np.maximum(wc, (2 * c + par[_CF]) / par[_MF])
-    if two_body:
-        w2 = np.maximum(w2, 2 * kn / par[_MT])
-        wc = np.maximum(wc, 2 * cn / par[_MT])
-    # a damped pair's eigenvalues are bounded by sqrt(w2) + the damping rate
-    return np.sqrt(w2) + wc
+@njit(cache=True)
+def _steps(par, D, rigid, two_body, M):
+    """The internal steps per sample interval, ``M[j] = max(1, ceil(D[j] omega_j /
+    MAX_TURN))``, with omega_j (rad/s) an upper bound of set j's mechanical modes'
+    frequencies: Gershgorin on the stiffest contact branch (``sum_j |K_ij| / M_i``),
+    the square root plus the damping rate (a damped pair's eigenvalues are bounded by
+    sqrt(w2) + the damping rate)."""
+    for j in range(par.shape[1]):
+        k1, c1 = par[_K1, j], par[_C1, j]
+        ka = par[_AK, j] * k1 if math.isfinite(par[_XBL, j]) else k1
+        ca = par[_AC, j] * c1 if math.isfinite(par[_VBL, j]) else c1
+        k = max(k1, ka)
+        c = max(c1, ca)
+        kn = par[_KN, j] if two_body else 0.0
+        cn = par[_CN, j] if two_body else 0.0
+        w2 = (2 * k + 2 * kn) / par[_MH, j]
+        wc = (2 * c + 2 * cn) / par[_MH, j]
+        if not rigid:
+            w2 = max(w2, (2 * k + par[_KF, j]) / par[_MF, j])
+            wc = max(wc, (2 * c + par[_CF, j]) / par[_MF, j])
+        if two_body:
+            w2 = max(w2, 2 * kn / par[_MT, j])
+            wc = max(wc, 2 * cn / par[_MT, j])
+        M[j] = max(1, math.ceil(D[j] * (math.sqrt(w2) + wc) / MAX_TURN))
+
+
+_NO_SHARED: dict[int, tuple[np.ndarray, ...]] = {}
+"""Per state size, :func:`_separated`'s (empty) result for a batch that shares nothing."""
 
 
 def sample_batch(params: Mapping[str, Any], /, *, sample_times, body: str = "linear",
                  surface: str = "plate", two_body: bool = False, sensor: bool = False,
                  contact: str = "kelvin_voigt", damper: str = "clip",
                  measured=None, return_samples: bool = False, g: float = 9.81,
-                 n_valid=None) -> SampledResult:
+                 n_valid=None, serial_below: int = SERIAL_BELOW) -> SampledResult:
     """The models' plate force at evenly spaced sample instants, exactly.
 
     Parameters
@@ -843,6 +925,9 @@ def sample_batch(params: Mapping[str, Any], /, *, sample_times, body: str = "lin
         ``(n_sets,)``: only the first ``n_valid[j]`` instants of row j are sampled (and
         enter the RSS); the rest of the row is padding (several trials of different
         lengths in one call).
+    serial_below : int
+        Batches of fewer sets run on this thread, larger ones on numba's threads (the
+        result is the same either way; default :data:`SERIAL_BELOW`).
 
     Returns
     -------
@@ -913,8 +998,6 @@ def sample_batch(params: Mapping[str, Any], /, *, sample_times, body: str = "lin
                              field="sample_times")
     else:
         D = np.full(n_sets, max(float(np.max(st)), 1e-4) if np.max(st) > 0 else 1e-4)
-    omega = _max_mech_omega(par, rigid=rigid, two_body=two_body)
-    M = np.maximum(1, np.ceil(D * omega / MAX_TURN)).astype(np.int64)
     have_meas = measured is not None
     if have_meas:
         meas = np.asarray(measured, float)
@@ -928,6 +1011,21 @@ def sample_batch(params: Mapping[str, Any], /, *, sample_times, body: str = "lin
         meas = np.ascontiguousarray(meas)
     else:
         meas = np.zeros((1, K))
+    return _execute(np.ascontiguousarray(par), np.ascontiguousarray(st[:, 0]),
+                    np.ascontiguousarray(D), nk, meas, have_meas, K,
+                    return_samples=return_samples, rigid=rigid, two_body=bool(two_body),
+                    sensor=bool(sensor), clip=damper == "clip", g=float(g),
+                    serial_below=serial_below)
+
+
+def _execute(par: np.ndarray, t_first: np.ndarray, D: np.ndarray, nk: np.ndarray,
+             meas: np.ndarray, have_meas: bool, K: int, *, return_samples: bool,
+             rigid: bool, two_body: bool, sensor: bool, clip: bool, g: float,
+             serial_below: int, stop_above: np.ndarray | None = None) -> SampledResult:
+    """Run the checked batch (:func:`sample_batch` after its checks; :class:`Sampler`)."""
+    n_sets = par.shape[1]
+    M = np.empty(n_sets, np.int64)
+    _steps(par, D, rigid, two_body, M)
     samples = np.zeros((n_sets, K)) if return_samples else np.zeros((1, K))
     ix = np.zeros(4, np.int64)
     nxt = 2
@@ -945,12 +1043,148 @@ def sample_batch(params: Mapping[str, Any], /, *, sample_times, body: str = "lin
         nxt += 2
     n = nxt + 1
     rss = np.empty(n_sets)
-    run = _run_serial if n_sets < SERIAL_BELOW else _run_parallel
-    run(np.ascontiguousarray(par), rigid, bool(two_body), bool(sensor), damper == "clip",
-        float(g), np.ascontiguousarray(st[:, 0]), np.ascontiguousarray(D), nk, M, meas,
-        have_meas, samples, bool(return_samples), ix, n, rss)
+    u0, first = _shared_separated(par, D, M, rigid=rigid, two_body=two_body, sensor=sensor)
+    if first.size == 0:
+        if n not in _NO_SHARED:
+            _NO_SHARED[n] = _separated(par, rigid, two_body, sensor, g, D, M, first, ix, n)
+        shared = _NO_SHARED[n]
+    else:
+        shared = _separated(par, rigid, two_body, sensor, g, D, M, first, ix, n)
+    run = _run_serial if n_sets < max(int(serial_below), 2) else _run_parallel
+    # units of the parallel loop: at most BLOCK sets, at least two units a thread
+    blk = max(1, min(BLOCK, n_sets // (2 * numba.get_num_threads())))
+    run(par, rigid, two_body, sensor, clip, g, t_first, D, nk, M, meas, have_meas, samples,
+        bool(return_samples), ix, n, rss, u0, *shared, blk,
+        np.full(n_sets, math.inf) if stop_above is None else stop_above)
     return SampledResult(samples=samples if return_samples else None,
                          rss=rss if have_meas else None)
+
+
+class Sampler:
+    """:func:`sample_batch` for many calls that differ only in the body's parameters.
+
+    An identification's searches call the sampler thousands of times with the same
+    options, sample instants, measured samples and plate, changing only the body's
+    parameters (few sets per call: a population, a simplex vertex). The first call runs
+    :func:`sample_batch` whole; later calls reuse its checked rows, instants and samples,
+    check only the body's rows (positive and finite, else the whole :func:`sample_batch`
+    runs and raises what it raises) and run the same batch: the same results.
+
+    Parameters
+    ----------
+    fixed : mapping of str to float
+        The parameters that do not change between calls (SI scalars).
+    sample_times : array
+        ``(n_samples,)`` instants shared by every set (as :func:`sample_batch`).
+    **options
+        ``body, surface, two_body, sensor, contact, damper, measured, g, serial_below``
+        as :func:`sample_batch`.
+    """
+
+    #: The parameters a call may change on the quick path (a linear body: the first 3).
+    VARYING = ("mass", "stiffness", "damping", "x_bl", "v_bl", "alpha_k", "alpha_c")
+
+    def __init__(self, fixed: Mapping[str, float], /, *, sample_times,
+                 **options: Any) -> None:
+        self._fixed = {k: float(v) for k, v in fixed.items()}
+        self._times = np.asarray(sample_times, float)
+        self._options = dict(options)
+        self._template: np.ndarray | None = None
+
+    def __call__(self, varying: Mapping[str, Any], /, *, return_samples: bool = False,
+                 stop_above: np.ndarray | None = None) -> SampledResult:
+        """:func:`sample_batch` of ``fixed`` and ``varying`` (1-D arrays or scalars).
+
+        ``stop_above`` (``(n_sets,)`` N^2, with ``measured``): a set whose RSS exceeds its
+        value may stop there; its ``rss`` is then only some value above it (the sum so
+        far), and its samples after that instant are not computed.
+
+        Raises
+        ------
+        ModelError, TypeError
+            As :func:`sample_batch`.
+        """
+        names = tuple(varying)
+        quick = self._template is not None and names == self._names
+        if quick:
+            vals = [np.asarray(varying[k], float) for k in names]
+            try:
+                shape = np.broadcast_shapes(*(v.shape for v in vals))
+            except ValueError:
+                shape = (0, 0)
+            quick = len(shape) == 1 and shape[0] > 0
+        if quick:
+            n_sets = shape[0]
+            par = np.repeat(self._template, n_sets, axis=1)
+            for r, v in zip(self._rows, vals):
+                par[r] = v
+            body = par[self._rows]
+            quick = bool(np.all((body > 0) & (body < math.inf)))  # positive, finite
+        if not quick:
+            res = sample_batch({**self._fixed, **varying}, sample_times=self._times,
+                               return_samples=return_samples, **self._options)
+            meas = self._options.get("measured")
+            linear = self._options.get("body", "linear") == "linear"
+            if (self._template is None and self._times.ndim == 1
+                    and set(names) <= set(self.VARYING[:3] if linear else self.VARYING)
+                    and not set(names) & set(self._fixed)
+                    and "n_valid" not in self._options
+                    and (meas is None or np.ndim(meas) == 1)):
+                self._prepare(names)
+            return res
+        o = self._options
+        if n_sets not in self._rows_of:   # the instants' rows for this many sets
+            self._rows_of[n_sets] = (np.full(n_sets, self._times[0]),
+                                     np.full(n_sets, self._D),
+                                     np.full(n_sets, self._times.size, np.int64))
+        t_first, D, nk = self._rows_of[n_sets]
+        return _execute(par, t_first, D, nk, self._meas,
+                        self._have_meas, self._times.size, return_samples=return_samples,
+                        rigid=o.get("surface", "plate") == "rigid",
+                        two_body=bool(o.get("two_body", False)),
+                        sensor=bool(o.get("sensor", False)),
+                        clip=o.get("damper", "clip") == "clip", g=float(o.get("g", 9.81)),
+                        serial_below=int(o.get("serial_below", SERIAL_BELOW)),
+                        stop_above=None if stop_above is None else np.ascontiguousarray(
+                            np.broadcast_to(np.asarray(stop_above, float), (n_sets,))))
+
+    def _prepare(self, names: tuple[str, ...]) -> None:
+        """The packed rows of the fixed parameters (one column), as :func:`sample_batch`
+        makes them, after a first call has checked everything."""
+        one = {k: 1.0 for k in names}
+        o = self._options
+        hunt = o.get("contact", "kelvin_voigt") == "hunt_crossley"
+        par0, _ = kernel.pack_params({**self._fixed, **one},
+                                     rigid=o.get("surface", "plate") == "rigid",
+                                     bilinear=True, hunt=hunt,
+                                     two_body=bool(o.get("two_body", False)),
+                                     sensor=bool(o.get("sensor", False)),
+                                     caller="Sampler")
+        col = np.empty((len(_FIELDS), 1))
+        col[:-1, 0] = par0[:, 0]
+        sensor = bool(o.get("sensor", False))
+        if not hunt:
+            col[_HCS] = 0.0
+            col[_HCR] = 1.0
+        with np.errstate(divide="ignore"):
+            w_s = np.where(np.isfinite(col[_FC]) & sensor, 2 * np.pi * col[_FC], 0.0)
+            col[_HRK] = np.minimum(RK4_STEP_S, np.where(
+                w_s > 0, 0.05 / np.maximum(w_s, 1e-300), np.inf))
+        linear = o.get("body", "linear") == "linear"
+        if linear:
+            col[_XBL] = math.inf
+            col[_VBL] = math.inf
+        self._rows = [_FIELDS.index(k) for k in names]
+        self._rows_of: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        t = self._times
+        self._D = float(t[1] - t[0]) if t.size > 1 else (
+            max(float(np.max(t)), 1e-4) if np.max(t) > 0 else 1e-4)
+        meas = o.get("measured")
+        self._have_meas = meas is not None
+        self._meas = (np.ascontiguousarray(np.asarray(meas, float).reshape(1, -1))
+                      if self._have_meas else np.zeros((1, t.size)))
+        self._names = names
+        self._template = col
 
 
 def _check(par: np.ndarray, *, sensor: bool) -> None:

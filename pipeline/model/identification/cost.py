@@ -7,6 +7,7 @@ screen defined); the cost only simulates and compares.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
@@ -57,6 +58,17 @@ class KernelCost:
     g: float
     exact: bool = False
 
+    @functools.cached_property
+    def _sampler(self) -> Any:
+        """The exact sampler prepared for this trial (:class:`~pipeline.model.exact.
+        Sampler`: options, instants, samples and plate checked once; the same results)."""
+        from .. import exact
+
+        return exact.Sampler({"impact_velocity": self.impact_velocity, **self.surface},
+                             sample_times=np.asarray(self.sample_times, dtype=float)
+                             + self.offset, body=self.body, surface="plate",
+                             measured=self.measured, g=self.g)
+
     def with_offset(self, offset: float, /) -> "KernelCost":
         """The same cost with the impact instant shifted by ``offset`` s."""
         return dataclasses.replace(self, offset=float(offset))
@@ -64,6 +76,16 @@ class KernelCost:
     def __call__(self, params: Mapping[str, np.ndarray], /) -> np.ndarray:
         """The RSS (N^2) of each parameter set, shape (n_sets,)."""
         return self.batch(params).rss
+
+    def bounded(self, params: Mapping[str, np.ndarray], stop_above: np.ndarray, /
+                ) -> np.ndarray:
+        """The RSS (N^2) of each set, or (exact cost) some value above ``stop_above`` for
+        a set whose RSS exceeds it (its sampling stops there: the grid's early stop)."""
+        from .. import exact
+
+        if self.exact and set(params) <= set(exact.Sampler.VARYING):
+            return self._sampler(params, stop_above=stop_above).rss
+        return self(params)
 
     def samples(self, params: Mapping[str, np.ndarray], /) -> np.ndarray:
         """The model's plate force at the sample instants, shape (n_sets, n_samples), N."""
@@ -79,6 +101,8 @@ class KernelCost:
         """
         from .. import exact, kernel
 
+        if self.exact and set(params) <= set(exact.Sampler.VARYING):
+            return self._sampler(params, return_samples=return_samples)
         st = np.asarray(self.sample_times, dtype=float) + self.offset
         n = int(np.broadcast(*[np.asarray(v) for v in params.values()]).shape[0]) \
             if params else 1

@@ -8,8 +8,10 @@
   |relative velocity| (m/s) between the child and plate DOFs while in contact, simulated
   with the *identified linear model* at the identification test. Global search:
   ``bilinear_restarts`` independent differential-evolution runs (the first seeded with the
-  linear optimum nested in the bilinear space, alpha_k = alpha_c = 1), each polished by
-  Nelder-Mead; the spread of the restarts is the evidence of globality.
+  linear optimum nested in the bilinear space, alpha_k = alpha_c = 1) of
+  ``bilinear_generations`` generations, each polished by Nelder-Mead from the
+  ``bilinear_polish_starts`` best distinct members of its last generation (the best
+  polished kept); the spread of the restarts is the evidence of globality.
 * **Impact-time shift**: the refinement with a fitted shift ``tau`` (model time
   ``t_k - t_imp + tau``, bounded by ``time_offset_bound_s``) always runs too; its result is
   reported under ``offset_study`` and used when ``fit_time_offset``.
@@ -38,8 +40,8 @@ from ...errors import ModelError
 from ...parallel import INPROCESS
 from .cost import KernelCost, scalar_cost
 from .posterior import parameter_posterior
-from .search import (Mapper, OnProgress, PopulationRun, RefineResult, grid_search, map_progress,
-                     population_search, refine)
+from .search import (Mapper, OnProgress, PopulationRun, RefineResult, distinct_best,
+                     grid_search, map_progress, population_search, refine)
 from .space import ParameterSpace, at_bounds, grid_axis, space_of
 from .uncertainty import local_curvature, spread
 
@@ -54,6 +56,9 @@ CURVE_STEP_S = 1e-4
 #: optimum evaluated on the repetition's data was not searched to its minimum (the local
 #: refinement's own tolerance leaves ~1e-6).
 ABOVE_REFERENCE_REL = 1e-3
+#: Polish starts of a bilinear restart differ from each other by more than this fraction
+#: of a coordinate's range in at least one coordinate (:func:`.search.distinct_best`).
+POLISH_SEPARATION = 0.15
 
 
 @dataclass(frozen=True)
@@ -207,15 +212,23 @@ def _cost_at(cost: KernelCost, space: ParameterSpace, x: tuple[float, ...], /) -
 
 @dataclass(frozen=True)
 class Polish:
-    """Nelder-Mead from one start (a unit of work)."""
+    """Nelder-Mead from each of several starts, the best kept (a unit of work).
+
+    Returns the best :class:`RefineResult` (its ``n_evaluations``: every start's) and the
+    polished cost of each start (N^2), in the order of ``starts``.
+    """
 
     space: ParameterSpace
     cost: KernelCost
-    start: tuple[float, ...]
+    starts: tuple[tuple[float, ...], ...]
 
-    def __call__(self) -> RefineResult:
-        return refine(self.space, np.asarray(self.start),
-                      scalar_cost(self.cost, self.space, with_offset=False))
+    def __call__(self) -> tuple[RefineResult, list[float]]:
+        f = scalar_cost(self.cost, self.space, with_offset=False)
+        done = [refine(self.space, np.asarray(x), f) for x in self.starts]
+        best = min(done, key=lambda r: r.cost)   # the first on ties
+        n = sum(r.n_evaluations for r in done)
+        return (RefineResult(best.x, best.cost, n, best.success, best.message, best.offset),
+                [float(r.cost) for r in done])
 
 
 def call(task: Any) -> Any:
@@ -407,20 +420,27 @@ def identify_problem(problem: Problem, /, *, config: IdentifyConfig, model: str,
         lp = lin["parameters"]
         nested = (lp["mass_frac"], lp["freq_hz"], lp["zeta"], 0.5, 0.5, 1.0, 1.0)
         seeds = [c.seed + i for i in range(c.bilinear_restarts)]
-        tasks = [PopulationRun(space, cost, s, c.bilinear_popsize, c.bilinear_maxiter,
+        gens = min(c.bilinear_generations, c.bilinear_maxiter)
+        tasks = [PopulationRun(space, cost, s, c.bilinear_popsize, gens,
                                DE_TOL, (tuple(float(v) for v in nested),) if i == 0
                                else ()) for i, s in enumerate(seeds)]
         runs = map_progress(mapper, call, tasks, on_progress=on_progress, total=total)
         done = len(runs)
-        # Polish every restart locally too: agreement of the *refined* optima is the
-        # evidence of globality (raw DE costs also reflect how far each run converged).
-        polished = map_progress(mapper, call, [Polish(space, cost, tuple(map(float, r["x"])))
-                                               for r in runs],
-                                on_progress=on_progress, done=done, total=total)
+        # Polish every restart locally too, from the best distinct members of its last
+        # generation (the basin a restart ends in is settled within a few tens of
+        # generations; its best member alone may sit in a worse basin than its runner-
+        # up): agreement of the *refined* optima is the evidence of globality.
+        starts = [distinct_best(r["population"], r["population_costs"], space.lower,
+                                space.upper, k=c.bilinear_polish_starts,
+                                separation=POLISH_SEPARATION) for r in runs]
+        polished = map_progress(
+            mapper, call, [Polish(space, cost, tuple(tuple(map(float, x)) for x in st))
+                           for st in starts], on_progress=on_progress, done=done, total=total)
         done += len(polished)
-        for r, pr in zip(runs, polished):
+        for r, (pr, pcosts) in zip(runs, polished):
             r["x_raw"], r["cost_raw"] = r["x"], r["cost"]
             r["x"], r["cost"] = pr.x, pr.cost
+            r["polish_costs"], r["n_polish_evaluations"] = pcosts, pr.n_evaluations
         best = min(range(len(runs)), key=lambda i: (runs[i]["cost"], i))
         xs = np.array([r["x"] for r in runs])
         costs = np.array([r["cost"] for r in runs])
@@ -431,12 +451,15 @@ def identify_problem(problem: Problem, /, *, config: IdentifyConfig, model: str,
                           "x_de": dict(zip(space.names, map(float, r["x_raw"]))),
                           "n_evaluations": r["n_evaluations"],
                           "n_generations": r["n_generations"], "converged": r["converged"],
+                          "polish_costs": r["polish_costs"],
+                          "n_polish_evaluations": r["n_polish_evaluations"],
                           "seeded_with_linear": i == 0} for i, r in enumerate(runs)],
             "best_restart": int(best),
             "cost_spread_rel": float((costs.max() - costs.min()) / costs.min())
             if costs.min() > 0 else float("nan"),
             "max_param_spread_scaled": float(np.max(scaled.max(0) - scaled.min(0))),
             "n_evaluations": int(sum(r["n_evaluations"] for r in runs)),
+            "n_polish_evaluations": int(sum(r["n_polish_evaluations"] for r in runs)),
             "seconds": _time.perf_counter() - t0}
         out["x_max"], out["v_max"] = x_max, v_max
         x_start = runs[best]["x"]

@@ -93,21 +93,89 @@ def grid_points(axes: Sequence[np.ndarray], start: int, stop: int, /) -> np.ndar
 
 @dataclass(frozen=True)
 class GridChunk:
-    """One unit of grid work, picklable so it can run on a dask worker."""
+    """One unit of grid work, picklable so it can run on a dask worker.
+
+    ``bounds`` (one array per axis, N^2): the lowest cost seen so far at each node of
+    each axis (the profiles so far). With them, and an evaluator that has a
+    ``bounded(params, stop_above)`` method, a set whose cost exceeds the largest of its
+    nodes' bounds (one per axis) may stop early: it can be neither the grid's minimum nor
+    any profile's, and its cost comes back as +inf (as does any set above that bound).
+    """
 
     axes: tuple[np.ndarray, ...]
     start: int
     stop: int
     space: ParameterSpace
     evaluate: Evaluator
+    bounds: tuple[np.ndarray, ...] | None = None
 
     def __call__(self) -> np.ndarray:
         x = grid_points(self.axes, self.start, self.stop)
-        return np.asarray(self.evaluate(self.space.to_kernel(x)), dtype=float)
+        params = self.space.to_kernel(x)
+        bounded = getattr(self.evaluate, "bounded", None)
+        if self.bounds is None or bounded is None:
+            return np.asarray(self.evaluate(params), dtype=float)
+        idx = np.unravel_index(np.arange(self.start, self.stop), [len(a) for a in self.axes])
+        stop = np.max(np.vstack([b[i] for b, i in zip(self.bounds, idx)]), axis=0)
+        c = np.asarray(bounded(params, stop), dtype=float)
+        return np.where(c > stop, np.inf, c)
 
 
 def _run_chunk(chunk: GridChunk) -> np.ndarray:
     return chunk()
+
+
+def _pruned_chunks(space: ParameterSpace, axes: tuple[np.ndarray, ...], evaluate: Evaluator,
+                   bounds: list[tuple[int, int]], /, *, mapper: Mapper,
+                   on_progress: OnProgress | None, done: int, total: int | None
+                   ) -> list[np.ndarray]:
+    """The grid's chunks with early stopping against the profiles known so far.
+
+    First the slab through the middle node of the first axis and the line along the
+    first axis through the slab's best set are evaluated whole: every node of every axis
+    then has a cost bound (a set's cost bounds its nodes' profile values). Then the chunks
+    run in order, a batch of ``mapper.workers`` at a time, each with the bounds as they
+    stand (lowered by every batch): a set whose cost exceeds the largest bound of its
+    nodes is above each of its profiles' minima, so it is neither the grid's minimum nor
+    any profile's, and may stop early (+inf in the cube). The minimum and the profiles
+    are exactly the exhaustive grid's.
+    """
+    shape = [len(a) for a in axes]
+    prof = [np.full(k, np.inf) for k in shape]
+
+    def lower(flat: np.ndarray, c: np.ndarray) -> None:
+        idx = np.unravel_index(flat, shape)
+        c = np.where(np.isfinite(c), c, np.inf)
+        for p, i in zip(prof, idx):
+            np.minimum.at(p, i, c)
+
+    def whole(flat: np.ndarray) -> np.ndarray:
+        x = np.column_stack([a[i] for a, i in zip(axes, np.unravel_index(flat, shape))])
+        return np.asarray(evaluate(space.to_kernel(x)), dtype=float)
+
+    rest = int(np.prod(shape[1:]))
+    slab = shape[0] // 2 * rest + np.arange(rest)
+    c = whole(slab)
+    lower(slab, c)
+    best = np.unravel_index(slab[int(np.argmin(np.where(np.isfinite(c), c, np.inf)))], shape)
+    line = np.ravel_multi_index((np.arange(shape[0]), *[np.full(shape[0], b)
+                                                        for b in best[1:]]), shape)
+    lower(line, whole(line))
+    workers = max(int(getattr(mapper, "workers", 1)), 1)
+    total = done + len(bounds) if total is None else total
+    out: list[np.ndarray] = []
+    for lo in range(0, len(bounds), workers):
+        batch = bounds[lo:lo + workers]
+        snap = tuple(p.copy() for p in prof)
+        parts = mapper(_run_chunk, [GridChunk(axes, s, e, space, evaluate, snap)
+                                    for s, e in batch])
+        for (s, e), part in zip(batch, parts):
+            lower(np.arange(s, e), np.asarray(part, dtype=float))
+        out.extend(parts)
+        done += len(batch)
+        if on_progress is not None:
+            on_progress(done, total)
+    return out
 
 
 @dataclass(frozen=True)
@@ -158,7 +226,11 @@ def grid_search(space: ParameterSpace, axes: Sequence[np.ndarray], evaluate: Eva
     GridResult
         Non-finite costs (unstable or failed sets) are treated as +inf. The minimum is the
         first flat index of the smallest cost (``numpy.argmin``), so ties resolve the same
-        way everywhere.
+        way everywhere. With an evaluator that has a ``bounded(params, stop_above)``
+        method (:class:`.cost.KernelCost`: stop a set once its cost exceeds
+        ``stop_above``), sets that provably are neither the minimum nor any profile's are
+        stopped early and their cube entries are +inf (:func:`_pruned_chunks`); the
+        minimum and the profiles are the exhaustive grid's, whatever the mapper.
 
     Raises
     ------
@@ -168,10 +240,16 @@ def grid_search(space: ParameterSpace, axes: Sequence[np.ndarray], evaluate: Eva
     axes = tuple(np.asarray(a, dtype=float) for a in axes)
     if len(axes) != len(space.names):
         raise ModelError(f"{len(axes)} grid axes for {len(space.names)} parameters")
-    n = int(np.prod([len(a) for a in axes]))
-    tasks = [GridChunk(axes, s, e, space, evaluate) for s, e in chunk_bounds(n, chunk)]
-    parts = map_progress(mapper, _run_chunk, tasks, on_progress=on_progress, done=done,
-                         total=total)
+    shape = [len(a) for a in axes]
+    n = int(np.prod(shape))
+    bounds = chunk_bounds(n, chunk)
+    if getattr(evaluate, "bounded", None) is None or n < 2 * int(np.prod(shape[1:])):
+        tasks = [GridChunk(axes, s, e, space, evaluate) for s, e in bounds]
+        parts = map_progress(mapper, _run_chunk, tasks, on_progress=on_progress, done=done,
+                             total=total)
+    else:
+        parts = _pruned_chunks(space, axes, evaluate, bounds, mapper=mapper,
+                               on_progress=on_progress, done=done, total=total)
     cost = np.concatenate([np.asarray(p, dtype=float) for p in parts])
     if cost.shape != (n,):
         raise ModelError(f"evaluator returned {cost.shape[0]} costs for {n} sets")
@@ -299,7 +377,55 @@ class PopulationRun:
             init=init, updating="deferred", vectorized=True)
         return {"seed": self.seed, "x": np.asarray(res.x, float), "cost": float(res.fun),
                 "n_evaluations": n_eval[0], "n_generations": int(res.nit),
-                "converged": bool(res.success), "message": str(res.message)}
+                "converged": bool(res.success), "message": str(res.message),
+                "population": np.asarray(res.population, float),
+                "population_costs": np.asarray(res.population_energies, float)}
+
+
+def distinct_best(points: np.ndarray, costs: np.ndarray, lower: np.ndarray,
+                  upper: np.ndarray, /, *, k: int, separation: float) -> list[np.ndarray]:
+    """The ``k`` lowest-cost points of a population, no two alike (local-search starts).
+
+    A point is taken, in order of cost, when it differs from every point already taken
+    by more than ``separation`` of the range (``upper - lower``) in at least one
+    coordinate: the starts then lie in different parts of the population (different
+    basins while it has not collapsed), not ``k`` copies of its best member.
+
+    Parameters
+    ----------
+    points : ndarray, shape (m, d)
+    costs : ndarray, shape (m,)
+        Non-finite costs come last.
+    lower, upper : ndarray, shape (d,)
+    k : int, keyword-only
+        Most starts returned (>= 1; fewer when the population has fewer distinct points).
+    separation : float, keyword-only
+        Fraction of each coordinate's range.
+
+    Returns
+    -------
+    list of ndarray
+        The starts, the population's best first.
+
+    Raises
+    ------
+    ModelError
+        If ``k < 1`` or the shapes disagree.
+    """
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    c = np.asarray(costs, dtype=float)
+    if k < 1 or c.shape != (pts.shape[0],) or pts.shape[0] == 0:
+        raise ModelError(f"need k >= 1 and one cost per point, got k={k}, {pts.shape[0]} "
+                         f"points and {c.shape} costs", field="bilinear_polish_starts")
+    u = (pts - lower) / (np.asarray(upper, float) - lower)
+    order = np.argsort(np.where(np.isfinite(c), c, np.inf), kind="stable")
+    taken: list[int] = []
+    for j in order:
+        if all(np.max(np.abs(u[j] - u[i])) > separation for i in taken):
+            taken.append(int(j))
+            if len(taken) == k:
+                break
+    return [pts[j].copy() for j in taken]
 
 
 def _run_population(run: PopulationRun) -> dict[str, Any]:
@@ -338,7 +464,8 @@ def population_search(space: ParameterSpace, evaluate: Evaluator, /, *,
     Returns
     -------
     list of dict
-        Per seed: ``seed, x, cost, n_evaluations, n_generations, converged, message``.
+        Per seed: ``seed, x, cost, n_evaluations, n_generations, converged, message``,
+        ``population`` (m, d) and ``population_costs`` (m,): the last generation.
     """
     runs = [PopulationRun(space, evaluate, int(s), int(popsize), int(maxiter), float(tol),
                           tuple(tuple(float(v) for v in p) for p in init_points))
