@@ -65,7 +65,7 @@ bias-study: $(STAMP)
 # oracle, a 30-session null grid, pairs, unregistered effects; prints the tables and
 # rewrites the marked block of docs/diagnose.md (one line per case on stderr).
 check-diagnosis: $(STAMP)
-	PIPELINE_PROGRESS=0 $(BIN)/pipeline diagnose-check --strengths 0.2,0.35,0.5,0.7,1 --seeds 2 \
+	PIPELINE_PROGRESS=0 $(BIN)/pipeline diagnose-check --strengths 0.2,0.35,0.5,0.7,1 --seeds 2 --pair-seeds 3 \
 		--jobs 2 --docs docs/diagnose.md --json > check-diagnosis.json
 
 # Malformed-input corpus (issue 12): damaged C3Ds mixed with good trials and broken session
@@ -116,7 +116,12 @@ endif
 # read from the stamps, printed even when make had nothing to do.
 # The stages run JOBS at a time (make -j, default 2: this machine's cores) wherever their
 # prerequisites allow: the floors study and the kernels' compilation beside the session's
-# stages; the archive's writers stay one at a time (the order-only prerequisites below).
+# stages (sensitivity after the floors study), predict beside identify, validate beside
+# diagnose. Two stages never rewrite archive.h5 at once: each writer holds the archive's
+# lock (out/.archive.lock, pipeline.workflows.run.archive_lock) for the whole stage, or,
+# for predict, sensitivity and validate, only while it rewrites the archive. A stage
+# waiting for the lock holds its job slot: the order-only prerequisites below are chosen
+# so that such a wait never keeps the session's next stage from starting.
 JOBS ?= 2
 run:
 	@$(MAKE) --no-print-directory -j$(JOBS) run-stages
@@ -128,10 +133,14 @@ run-stages: $(STAMPS)/export $(STAMPS)/tables $(STAMPS)/report
 # process beside ingest ... represent, which need none (pipeline/workflows/warm.py): on a
 # fresh clone that is about 70 s of compilation the later stages would otherwise pay in
 # turn. The marks live in the numba cache folder and are redone when the kernel changes.
+# The families compile one after the other in one job slot (order-only: exact after fast,
+# injury after exact; the floors study, which uses the fast path, after all three), so the
+# session's stages keep the other slot: two compilations at once took both slots and held
+# screen back for about 50 s on a fresh clone.
 WARM := $(NUMBA_CACHE_DIR)/.warm
 $(WARM)-fast $(WARM)-generic: $(STAMP) pipeline/model/kernel.py
-$(WARM)-injury: $(STAMP) pipeline/model/injury.py
-$(WARM)-exact: $(STAMP) pipeline/model/exact.py
+$(WARM)-injury: $(STAMP) pipeline/model/injury.py | $(WARM)-exact
+$(WARM)-exact: $(STAMP) pipeline/model/exact.py | $(WARM)-fast
 KERNEL_WARM ?= $(BIN)/python -m pipeline.workflows.warm
 $(WARM)-%:
 	@mkdir -p $(NUMBA_CACHE_DIR)
@@ -155,34 +164,37 @@ $(STAMPS)/identify: $(STAMPS)/represent $(call stage_src,identify) $(MODEL_SRC) 
 	$(call stage_cmd,identify)
 $(STAMPS)/validate: $(STAMPS)/identify $(call stage_src,validate) $(MODEL_SRC)
 	$(call stage_cmd,validate)
-# validate and diagnose both rewrite archive.h5: the order-only prerequisite keeps them from
-# running at the same time under make -j without making diagnose depend on validate.
-$(STAMPS)/diagnose: $(STAMPS)/identify $(call stage_src,diagnose) $(MODEL_SRC) | $(STAMPS)/validate \
-		$(WARM)-exact
+# validate and diagnose both rewrite archive.h5: validate computes beside diagnose and
+# waits for the lock only to write.
+$(STAMPS)/diagnose: $(STAMPS)/identify $(call stage_src,diagnose) $(MODEL_SRC) | $(WARM)-exact
 	$(call stage_cmd,diagnose)
-# predict (the held-out proof) reads represent and peaks and rewrites archive.h5: after
-# diagnose (order-only), never beside another writer
-$(STAMPS)/predict: $(STAMPS)/represent $(call stage_src,predict) $(MODEL_SRC) | $(STAMPS)/diagnose \
-		$(WARM)-injury
+# predict (the held-out proof) reads represent and peaks: it computes beside identify and
+# takes the archive's lock only to write /predict
+$(STAMPS)/predict: $(STAMPS)/represent $(call stage_src,predict) $(MODEL_SRC) | $(WARM)-fast \
+		$(WARM)-exact $(WARM)-injury
 	$(call stage_cmd,predict)
-# tables rewrites archive.h5 too: after validate and diagnose, never beside them
-$(STAMPS)/tables: $(STAMPS)/validate $(STAMPS)/diagnose $(call stage_src,tables) \
-		$(wildcard schemas/tables.schema.json) | $(STAMPS)/predict
+# tables reads validate and diagnose (and rewrites archive.h5 under the lock). Here and
+# below diagnose is named before validate: make -j starts the first of them when only one
+# job slot is free, and diagnose is the longer one.
+$(STAMPS)/tables: $(STAMPS)/diagnose $(STAMPS)/validate $(call stage_src,tables) \
+		$(wildcard schemas/tables.schema.json)
 	$(call stage_cmd,tables)
-# sensitivity reads only /session (and the manifest's heights); it rewrites archive.h5, so
-# after tables (order-only), never beside another writer
+# sensitivity reads only /session (and the manifest's heights): it computes beside the
+# session's stages and takes the archive's lock only to write /sensitivity. It follows the
+# floors study in that study's job slot (order-only), so that it never takes the slot of
+# screen, peaks or represent (a stage waiting for the lock still holds its slot).
 $(STAMPS)/sensitivity: $(STAMPS)/ingest $(call stage_src,sensitivity) $(MODEL_SRC) \
-		| $(STAMPS)/tables
+		| $(WARM)-fast $(STAMPS)/floors
 	$(call stage_cmd,sensitivity)
 $(STAMPS)/floors: $(STAMP) $(STAMPS)/config-key $(BASE_SRC) $(call stage_src,floors) $(MODEL_SRC) \
-		$(FLOORS_FIG_SRC) | $(WARM)-fast
+		$(FLOORS_FIG_SRC) | $(WARM)-fast $(WARM)-exact $(WARM)-injury
 	$(call stage_cmd,floors)
-$(STAMPS)/export: $(STAMPS)/validate $(STAMPS)/diagnose $(call stage_src,export) \
+$(STAMPS)/export: $(STAMPS)/diagnose $(STAMPS)/validate $(call stage_src,export) \
 		pipeline/io/mcaplog.py pipeline/stages/_mcap_channels.py $(wildcard schemas/mcap/*.json) \
 		| $(STAMPS)/tables
 	$(call stage_cmd,export)
-$(STAMPS)/report: $(STAMPS)/validate $(STAMPS)/diagnose $(STAMPS)/tables $(STAMPS)/floors \
-		$(STAMPS)/sensitivity $(STAMPS)/predict $(REPORT_SRC)
+$(STAMPS)/report: $(STAMPS)/diagnose $(STAMPS)/validate $(STAMPS)/tables $(STAMPS)/floors \
+		$(STAMPS)/predict $(STAMPS)/sensitivity $(REPORT_SRC)
 	$(call stage_cmd,report)
 
 verify: $(STAMPS)/report

@@ -14,7 +14,9 @@ Targets (issue 16, this 2-core machine), each measured with the real Makefile:
 * **no change** <= 5 s: a second ``make run`` into that OUT folder.
 
 ``PIPELINE_BENCH_FRESH=0`` leaves the fresh case out (it takes minutes). Also reported:
-per-stage seconds and statuses of the warm run, and which stages were not available.
+per-stage seconds and statuses of the warm run (from its summary table; stages run side
+by side, so they do not add up to the total, and a stage's seconds leave out its waits
+for the archive's lock), and which stages were not available.
 """
 
 from __future__ import annotations
@@ -33,8 +35,9 @@ SESSION = ROOT / "sample_data" / "session"
 TARGET_FRESH_S = 120.0
 TARGET_WARM_S = 40.0
 TARGET_NOCHANGE_S = 5.0
-_STAGE_LINE = re.compile(r"^\s+(\w+)\s+(ran|current)\s+([\d.]+) s", re.M)
-_STAGE_MIN = re.compile(r"^\s+(\w+)\s+(ran|current)\s+(\d+) min (\d+) s", re.M)
+# the summary table's rows ("identify     ran     1 min 09 s  ..."), at the line's start
+_STAGE_LINE = re.compile(r"^\s*(\w+)\s+(ran|current)\s+([\d.]+) s", re.M)
+_STAGE_MIN = re.compile(r"^\s*(\w+)\s+(ran|current)\s+(\d+) min (\d+) s", re.M)
 
 
 def _stage_seconds(log: str) -> dict[str, float]:

@@ -115,13 +115,14 @@ def test_first_run_runs_every_stage_in_dependency_order(proj):
     assert r.returncode == 0, r.stderr
     done = calls(proj)
     assert sorted(done) == sorted(ALL)
+    # (predict, sensitivity and validate compute beside other stages: the archive's lock
+    # keeps their rewrites apart, tests/test_run.py)
     for a, b in [("ingest", "screen"), ("screen", "peaks"), ("peaks", "represent"),
-                 ("represent", "identify"), ("identify", "validate"), ("validate", "diagnose"),
+                 ("represent", "identify"), ("identify", "validate"), ("identify", "diagnose"),
                  ("diagnose", "tables"), ("validate", "tables"), ("tables", "export"),
                  ("tables", "report"), ("diagnose", "export"), ("floors", "report"),
-                 ("diagnose", "report"), ("ingest", "sensitivity"), ("tables", "sensitivity"),
-                 ("sensitivity", "report"), ("represent", "predict"),
-                 ("diagnose", "predict"), ("predict", "tables"), ("predict", "report")]:
+                 ("diagnose", "report"), ("ingest", "sensitivity"), ("sensitivity", "report"),
+                 ("represent", "predict"), ("predict", "report"), ("validate", "report")]:
         assert done.index(a) < done.index(b), (a, b)
     # and make run ends with the one summary table, printed last
     assert summaries(proj) == 1 and r.stdout.rstrip().endswith("SUMMARY TABLE")
@@ -202,7 +203,12 @@ def test_a_failing_stage_stops_make_and_is_retried(proj):
                                 '[ "$stage" = peaks ] && exit 1'))
     r = make(proj, "run")
     assert r.returncode != 0
-    assert calls(proj)[-1] == "peaks" and "represent" not in calls(proj)
+    # nothing that needs peaks is run (floors and sensitivity, which do not need it, may
+    # have been started beside peaks and are let finish)
+    done = calls(proj)
+    assert "peaks" in done and not {"represent", "identify", "validate", "diagnose", "predict",
+                                    "tables", "export", "report"} & set(done)
+    assert set(done[done.index("peaks") + 1:]) <= {"floors", "sensitivity"}
     # the failure still ends with the summary table (which names the failed stage)
     assert summaries(proj) == 1 and "SUMMARY TABLE" in r.stdout
     assert not (proj / "out" / ".stamps" / "peaks").exists()

@@ -84,6 +84,113 @@ def test_steps_are_static_calls_of_the_stage_and_reporting_functions():
     assert "not available" not in runmod.STATUSES
 
 
+def _lock_taken(out: Path) -> bool:
+    """Whether another open of the archive's lock file holds it (flock: per open)."""
+    import fcntl
+    import os
+
+    fd = os.open(out / runmod.LOCK_NAME, os.O_RDWR | os.O_CREAT)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        return False
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)
+
+
+def test_archive_writers_hold_the_lock_for_the_stage_or_for_the_rewrite(tmp_path):
+    from pipeline.config import Config
+
+    ctx = runmod.Context(tmp_path, tmp_path, Config(), False)
+    seen = {}
+
+    def whole(arg, **kw):
+        seen["whole"] = _lock_taken(tmp_path)
+        return {"skipped": True}
+
+    def rewrite_only(arg, *, lock, **kw):
+        seen["computing"] = _lock_taken(tmp_path)
+        with lock():
+            seen["rewriting"] = _lock_taken(tmp_path)
+        return {"skipped": True}
+
+    def reader(arg, **kw):
+        seen["reader"] = _lock_taken(tmp_path)
+        return {"skipped": True}
+
+    for name, fn, locks in [("w", whole, "stage"), ("p", rewrite_only, "write"),
+                            ("r", reader, "none")]:
+        runmod._call_stage(ctx, runmod.StageSpec(name, fn, (), ((name, lambda c: (0, {})),),
+                                                 locks=locks))
+    assert seen == {"whole": True, "computing": False, "rewriting": True, "reader": False}
+    assert not _lock_taken(tmp_path)  # released after each stage
+    st = {s.name: s.locks for s in runmod.STAGES}
+    assert {n for n, v in st.items() if v == "write"} == {"predict", "sensitivity", "validate"}
+    assert {n for n, v in st.items() if v == "none"} == {"floors", "export", "report"}
+
+
+def test_the_wait_for_the_lock_is_not_the_stages_time(tmp_path):
+    import threading
+    import time
+
+    from pipeline.config import Config
+
+    ctx = runmod.Context(tmp_path, tmp_path, Config(), False)
+    taken, release = threading.Event(), threading.Event()
+
+    def other_writer():
+        with runmod.archive_lock(tmp_path):
+            taken.set()
+            release.wait(10)
+
+    def rewrite_only(arg, *, lock, **kw):
+        time.sleep(0.2)  # its computation
+        threading.Timer(0.4, release.set).start()
+        with lock():
+            pass
+        return {"skipped": True}
+
+    t = threading.Thread(target=other_writer)
+    t.start()
+    taken.wait(10)
+    entry = runmod._call_stage(ctx, runmod.StageSpec(
+        "p", rewrite_only, (), (("p", lambda c: (0, {})),), locks="write"))
+    t.join(10)
+    assert entry["lock_wait_s"] >= 0.3
+    assert 0.15 <= entry["seconds"] < 0.35  # the computation, not the wait
+
+
+def test_two_writers_at_once_keep_both_rewrites(tmp_path):
+    """The lock makes a rewrite wait for another writer's: neither group is lost."""
+    import threading
+    import time
+
+    from pipeline.io import archive as arc
+
+    path = tmp_path / "archive.h5"
+    with arc.create(path) as f:
+        f.create_group("first")
+    order = []
+
+    def writer(name, pause):
+        with runmod.archive_lock(tmp_path), arc.update(path) as f:
+            order.append(name)
+            time.sleep(pause)
+            f.create_group(name)
+
+    a = threading.Thread(target=writer, args=("a", 0.5))
+    a.start()
+    time.sleep(0.1)
+    b = threading.Thread(target=writer, args=("b", 0.0))
+    b.start()
+    a.join(10)
+    b.join(10)
+    with h5py.File(path, "r") as f:
+        assert {"first", "a", "b"} <= set(f)
+    assert order == ["a", "b"]
+
+
 def test_a_failing_stage_is_named_and_later_stages_are_not_run(small, tmp_path, monkeypatch):
     from pipeline.config import ScreenConfig
     from pipeline.stages import screen

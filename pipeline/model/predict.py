@@ -659,9 +659,45 @@ def _scalar(cost: Callable[[Mapping[str, np.ndarray]], np.ndarray],
     return lambda x: float(cost(space.to_kernel(np.asarray(x)[None, :]))[0])
 
 
+def joint_linear(fit: Sequence[MeasuredTrial], /, *, surface: Mapping[str, float],
+                 dummy_mass: float, config: IdentifyConfig) -> dict[str, Any]:
+    """The linear model identified jointly on the ``fit`` trials (the first step of
+    :func:`identify_joint` for either model; computed once, it serves both).
+
+    Returns
+    -------
+    dict
+        ``space`` (the linear ParameterSpace), ``x`` (optimum, search coordinates),
+        ``cost`` (N^2), ``x_max`` (m), ``v_max`` (m/s): the linear model's relative
+        maxima at the lowest fit height.
+
+    Raises
+    ------
+    ModelError
+        If there is no fit trial.
+    """
+    if not fit:
+        raise ModelError("the joint identification needs at least one fit trial",
+                         field="fit_tests")
+    c = config
+    costs = tuple(cost_for(t, body="linear", surface=surface, config=c) for t in fit)
+    lin_space = space_of(c, "linear", dummy_mass=dummy_mass)
+    grid = grid_search(lin_space, linear_axes(c, coarse=True), JointCost(costs),
+                       chunk=c.chunk_size)
+    lin = refine(lin_space, grid.best_x, _scalar(JointCost(costs), lin_space))
+    low = min(fit, key=lambda t: t.drop_height)
+    si = {k: float(v[0]) for k, v in lin_space.to_kernel(lin.x[None, :]).items()}
+    x_max, v_max, _ = relative_maxima(make_body("linear", si), make_plate(surface),
+                                      impact_velocity=math.sqrt(2 * c.g * low.drop_height),
+                                      dt=c.dt, coupling=c.coupling, duration=0.03, g=c.g)
+    return {"space": lin_space, "x": np.asarray(lin.x, float), "cost": float(lin.cost),
+            "x_max": float(x_max), "v_max": float(v_max)}
+
+
 def identify_joint(fit: Sequence[MeasuredTrial], repetitions: Sequence[MeasuredTrial], /, *,
                    model: str, surface: Mapping[str, float], dummy_mass: float,
-                   config: IdentifyConfig, restarts: int) -> dict[str, Any]:
+                   config: IdentifyConfig, restarts: int,
+                   linear: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Identify ``model`` on several drop heights at once, then every repetition alone.
 
     Composes the identification's own numerics (:mod:`pipeline.model.identification`):
@@ -673,7 +709,9 @@ def identify_joint(fit: Sequence[MeasuredTrial], repetitions: Sequence[MeasuredT
     differential-evolution runs (``[identify] bilinear_popsize``, ``bilinear_maxiter``,
     seeds ``seed``, ``seed + 1``, ...; the first seeded with the linear optimum), each
     polished, the best kept. Each repetition is then refined alone from the joint optimum
-    (its own eq. 7): their spread is the trial-to-trial scatter.
+    (its own eq. 7): their spread is the trial-to-trial scatter. ``linear`` is
+    :func:`joint_linear`'s result for the same trials, surface, mass and config when it has
+    been computed already (else it is computed here).
 
     Returns
     -------
@@ -697,23 +735,16 @@ def identify_joint(fit: Sequence[MeasuredTrial], repetitions: Sequence[MeasuredT
         raise ModelError(f"the trial-to-trial scatter needs at least 2 repetitions of the "
                          f"fit heights, got {len(repetitions)}", field="repetitions")
     c = config
-    costs = tuple(cost_for(t, body="linear", surface=surface, config=c) for t in fit)
-    lin_space = space_of(c, "linear", dummy_mass=dummy_mass)
-    grid = grid_search(lin_space, linear_axes(c, coarse=True), JointCost(costs),
-                       chunk=c.chunk_size)
-    lin = refine(lin_space, grid.best_x, _scalar(JointCost(costs), lin_space))
-    low = min(fit, key=lambda t: t.drop_height)
-    si = {k: float(v[0]) for k, v in lin_space.to_kernel(lin.x[None, :]).items()}
-    x_max, v_max, _ = relative_maxima(make_body("linear", si), make_plate(surface),
-                                      impact_velocity=math.sqrt(2 * c.g * low.drop_height),
-                                      dt=c.dt, coupling=c.coupling, duration=0.03, g=c.g)
+    lin = linear if linear is not None else joint_linear(fit, surface=surface,
+                                                         dummy_mass=dummy_mass, config=c)
+    lin_space, x_max, v_max = lin["space"], lin["x_max"], lin["v_max"]
     if model == "linear":
-        space, x, cost = lin_space, lin.x, lin.cost
+        space, x, cost = lin_space, lin["x"], lin["cost"]
     else:
         space = space_of(c, "bilinear", dummy_mass=dummy_mass, x_max=x_max, v_max=v_max)
         bcosts = JointCost(tuple(cost_for(t, body="bilinear", surface=surface, config=c)
                                  for t in fit))
-        nested = (*map(float, lin.x), 0.5, 0.5, 1.0, 1.0)
+        nested = (*map(float, lin["x"]), 0.5, 0.5, 1.0, 1.0)
         best = None
         for i in range(int(restarts)):
             run = population_search(space, bcosts, seeds=[c.seed + i],

@@ -24,10 +24,11 @@ Two entry points, both thin (the numerics are :mod:`pipeline.model.predict`):
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, ContextManager
 
 import numpy as np
 
@@ -251,7 +252,8 @@ def _observations(view: ArchiveView, tests: list[str], estimator: str
 
 
 def run(archive_path: str | Path, /, *, config: PredictConfig | None = None,
-        identify: IdentifyConfig | None = None, force: bool = False) -> dict[str, Any]:
+        identify: IdentifyConfig | None = None, force: bool = False,
+        lock: Callable[[], ContextManager[Any]] = contextlib.nullcontext) -> dict[str, Any]:
     """The held-out proof: write ``/predict`` (module docstring).
 
     Parameters
@@ -262,6 +264,11 @@ def run(archive_path: str | Path, /, *, config: PredictConfig | None = None,
     identify : IdentifyConfig, keyword-only
         The identification's settings (window, ranges, grid steps, dt, g).
     force : bool, keyword-only
+    lock : callable, keyword-only
+        Returns the context manager held while the archive is rewritten (default none):
+        ``pipeline run`` passes the archive writers' lock, so that this stage's
+        computation can run beside another stage's without either losing the other's
+        rewrite.
 
     Returns
     -------
@@ -301,10 +308,13 @@ def run(archive_path: str | Path, /, *, config: PredictConfig | None = None,
                            "peak_estimator": c.peak_estimator, "left_out": skipped,
                            "nominal_pct": c.nominal_pct, "models": {}}
     with task("predict (held-out)", len(c.models), unit="models") as t:
+        # the linear joint fit starts both models' identifications: computed once
+        linear = (pm.joint_linear(fit, surface=plate, dummy_mass=dummy, config=ic)
+                  if c.models else None)
         for model in c.models:
             joint = pm.identify_joint(fit, reps, model=model, surface=plate,
                                       dummy_mass=dummy, config=ic,
-                                      restarts=c.bilinear_restarts)
+                                      restarts=c.bilinear_restarts, linear=linear)
             kw = dict(surface=surf, n_draws=c.heldout_draws, seed=c.seed, dt=c.dt,
                       coupling=c.coupling, g=ic.g, fit_heights=heights,
                       nominal_pct=c.nominal_pct, tolerance_pct=c.tolerance_pct)
@@ -318,7 +328,7 @@ def run(archive_path: str | Path, /, *, config: PredictConfig | None = None,
                             "repetition_x": joint["repetitions"]["x"].tolist()}
             out["models"][model] = res
             t.update(len(out["models"]))
-    with arc.update(archive_path) as f:
+    with lock(), arc.update(archive_path) as f:
         g = arc.replace_group(f, STAGE)
         for model, res in out["models"].items():
             arc.write_dict(g.create_group(model), res)

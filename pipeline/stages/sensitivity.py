@@ -24,8 +24,9 @@ The numerics (Saltelli sampling and Sobol indices by SALib, the batched simulati
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, ContextManager
 
 import h5py
 import numpy as np
@@ -64,8 +65,8 @@ def session_heights(f: h5py.File, /) -> list[float]:
     return heights
 
 
-def run(archive: str | Path, /, *, config: SensitivityConfig, force: bool = False
-        ) -> dict[str, Any]:
+def run(archive: str | Path, /, *, config: SensitivityConfig, force: bool = False,
+        lock: Callable[[], ContextManager[Any]] = contextlib.nullcontext) -> dict[str, Any]:
     """Compute the Sobol indices of every analysis and store ``/sensitivity``.
 
     Parameters
@@ -75,6 +76,11 @@ def run(archive: str | Path, /, *, config: SensitivityConfig, force: bool = Fals
     config : SensitivityConfig
     force : bool
         Re-run even if unchanged.
+    lock : callable
+        Returns the context manager held while the archive is rewritten (default none):
+        ``pipeline run`` passes the archive writers' lock, so that this stage's
+        computation can run beside another stage's without either losing the other's
+        rewrite.
 
     Returns
     -------
@@ -115,7 +121,7 @@ def run(archive: str | Path, /, *, config: SensitivityConfig, force: bool = Fals
         res = model.study(config, dummy_mass_kg=dummy, plate=plate, heights_m=heights,
                           on_analysis=tick)
         t.advance()
-    with arc.update(archive) as f:
+    with lock(), arc.update(archive) as f:
         g = arc.replace_group(f, STAGE)
         g.attrs.update({"n_base": config.n_base, "seed": config.seed,
                         "conf_level": config.conf_level,

@@ -23,11 +23,12 @@ are :mod:`pipeline.reporting.validate`. Results go to ``/validate``.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, ContextManager
 
 import numpy as np
 
@@ -170,7 +171,8 @@ def validate_archive(f: Any, /, *, config: ValidateConfig) -> dict[str, Any]:
 
 # --------------------------------------------------------------------------- the stage
 def run(archive_path: str | Path, /, *, config: ValidateConfig | None = None,
-        force: bool = False) -> dict[str, Any]:
+        force: bool = False,
+        lock: Callable[[], ContextManager[Any]] = contextlib.nullcontext) -> dict[str, Any]:
     """Validate the identified models and store ``/validate``.
 
     Figures and the reproduction text are drawn from the stored result by
@@ -181,6 +183,11 @@ def run(archive_path: str | Path, /, *, config: ValidateConfig | None = None,
     archive_path : path
     config : ValidateConfig, keyword-only
     force : bool, keyword-only
+    lock : callable, keyword-only
+        Returns the context manager held while the archive is rewritten (default none):
+        ``pipeline run`` passes the archive writers' lock, so that this stage's
+        computation can run beside another stage's without either losing the other's
+        rewrite.
 
     Returns
     -------
@@ -203,7 +210,7 @@ def run(archive_path: str | Path, /, *, config: ValidateConfig | None = None,
         skipped = skip_if_current(f, "validate", config=cfg, input_hash=ih, force=force)
         result = None if skipped else validate_archive(f, config=config)
     if result is not None:
-        with arc.update(archive_path) as f:
+        with lock(), arc.update(archive_path) as f:
             arc.write_dict(arc.replace_group(f, "validate"), result)
             arc.write_stage_record(f, "validate", config=cfg, input_hash=ih)
     return {**summary(archive_path), "skipped": skipped}

@@ -29,7 +29,10 @@ Output layout in ``out``::
                          ``make run`` ends with the same table as ``pipeline run``
 
 The steps are :data:`STAGES` (name, the function called, what it needs, how to call it),
-imported statically. Each step decides itself whether it is current (same inputs, same
+imported statically, each by its own loader function: ``pipeline run --only STAGE``
+(``make run``'s one process per stage) imports that stage's modules only, not every
+stage's (about 1 s of imports less per process), and :data:`STAGES` is built when first
+used. Each step decides itself whether it is current (same inputs, same
 config: ``stages._common.skip_if_current``); this module only tells "ran" from "current"
 by looking at the stage records in ``/stages`` (or the written file) before and after the
 call. A step that raises a pipeline error (or an OSError) is ``failed``, with the error's
@@ -39,29 +42,37 @@ bug and propagates.
 How each step is called::
 
     ingest.run(session, out=archive, config=cfg.ingest, force=force)
-    screen|peaks|represent|validate|sensitivity.run(archive, config=cfg.<stage>,
-                                                    force=force)
+    screen|peaks|represent.run(archive, config=cfg.<stage>, force=force)
+    validate|sensitivity.run(archive, config=cfg.<stage>, force=force, lock=lock)
     identify.run(archive, config=cfg.identify, model="linear"|"bilinear", force=force)
     diagnose.run(archive, config=cfg.diagnose, identify=cfg.identify,
                  baseline="linear", force=force)
-    predict.run(archive, config=cfg.predict, identify=cfg.identify, force=force)
+    predict.run(archive, config=cfg.predict, identify=cfg.identify, force=force, lock=lock)
     tables.run(archive, out=out/tables, force=force)
     floors.run(out/floors.h5, config=cfg.floors, force=force), then
         reporting.floors.figures(out/floors.h5)          (redrawn unless current)
     export.run(archive, out=out/session.mcap, config=cfg.export, force=force)
     reporting.html.run(archive, out=out/report, config=cfg.report, floors=out/floors.h5,
                        force=force)
+
+Every other step that writes ``archive.h5`` runs holding :func:`archive_lock`; ``lock``
+is that lock for the three steps that take it only while they rewrite the archive (their
+computation needs no other stage's result than what ``make run`` waits for, so it runs
+beside identify and diagnose).
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import difflib
+import fcntl
 import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 import h5py
 
@@ -70,11 +81,6 @@ from ..errors import ArchiveError, ConfigError, PipelineError, error_fields
 from ..io import archive as arc
 from ..io.session import load_session
 from ..progress import duration
-from ..reporting import diagnose as diagnose_report
-from ..reporting import floors as floors_report
-from ..reporting import html
-from ..stages import (diagnose, export, floors, identify, ingest, peaks, predict, represent,
-                      screen, sensitivity, tables, validate)
 
 ARCHIVE_NAME = "archive.h5"
 FLOORS_NAME = "floors.h5"
@@ -83,6 +89,8 @@ REPORT_DIR = "report"
 TABLES_DIR = "tables"
 STAMP_DIR = ".stamps"
 FAILED_SUFFIX = ".failed"
+#: The lock file of ``out/archive.h5``'s writers (:func:`archive_lock`).
+LOCK_NAME = ".archive.lock"
 
 #: Statuses a stage can end with. Stamps are written for the first two.
 STATUSES = ("ran", "current", "failed", "not run")
@@ -127,6 +135,12 @@ class StageSpec:
     target : str
         Which file the stage writes: 'archive', 'floors', 'mcap', 'report' or 'tables'
         (the archive and the CSV folder).
+    locks : str
+        How the stage keeps other writers of ``archive.h5`` out (:func:`archive_lock`):
+        'stage' (it holds the lock from start to end), 'write' (its ``run`` takes a
+        ``lock`` and holds it only while it rewrites the archive, so its computation can
+        go on beside another stage's: predict, sensitivity, validate) or 'none' (it
+        never writes the archive).
     """
 
     name: str
@@ -134,6 +148,7 @@ class StageSpec:
     requires: tuple[str, ...]
     calls: tuple[tuple[str, Call], ...]
     target: str = "archive"
+    locks: str = "stage"
 
 
 def _archive_call(section: str, **extra: Any) -> Call:
@@ -149,6 +164,8 @@ def _ingest_call(ctx: Context) -> tuple[Any, dict[str, Any]]:
     files or ingest config); a current archive is left alone (ingest skips itself)."""
     force = ctx.force
     if not force and ctx.archive.exists() and h5py.is_hdf5(ctx.archive):
+        from ..stages import ingest
+
         ih = arc.content_hash(ingest.inputs(ctx.session))
         with arc.open_read(ctx.archive) as f:
             force = not arc.stage_is_current(f, "ingest", config=cfgmod.as_dict(
@@ -182,6 +199,9 @@ def run_floors(path: Path, /, *, config: cfgmod.FloorsConfig, force: bool = Fals
     ConfigError, ArchiveError
         As :func:`pipeline.stages.floors.run`.
     """
+    from ..reporting import floors as floors_report
+    from ..stages import floors
+
     result = floors.run(path, config=config, force=force)
     current = isinstance(result, Mapping) and result.get("status") == "current"
     return {**result, "figures": floors_report.figures(path, reuse=current)}
@@ -206,45 +226,137 @@ def _report_call(ctx: Context) -> tuple[Any, dict[str, Any]]:
                          "floors": ctx.floors, "force": ctx.force}
 
 
-STAGES: tuple[StageSpec, ...] = (
-    StageSpec("ingest", ingest.run, (), (("ingest", _ingest_call),)),
-    StageSpec("screen", screen.run, ("ingest",), (("screen", _archive_call("screen")),)),
-    StageSpec("peaks", peaks.run, ("screen",), (("peaks", _archive_call("peaks")),)),
-    StageSpec("represent", represent.run, ("peaks",),
-              (("represent", _archive_call("represent")),)),
-    StageSpec("identify", identify.run, ("represent",),
-              (("identify linear", _archive_call("identify", model="linear")),
-               ("identify bilinear", _archive_call("identify", model="bilinear")))),
-    StageSpec("validate", validate.run, ("identify",),
-              (("validate", _archive_call("validate")),)),
-    StageSpec("diagnose", diagnose.run, ("identify",),
-              (("diagnose linear", _diagnose_call),)),
-    StageSpec("predict", predict.run, ("represent",), (("predict", _predict_call),)),
-    StageSpec("tables", tables.run, ("ingest",), (("tables", _tables_call),),
-              target="tables"),
-    StageSpec("sensitivity", sensitivity.run, ("ingest",),
-              (("sensitivity", _archive_call("sensitivity")),)),
-    StageSpec("floors", run_floors, (), (("floors", _floors_call),), target="floors"),
-    StageSpec("export", export.run, ("ingest",), (("export", _export_call),), target="mcap"),
-    StageSpec("report", html.run, ("ingest",), (("report", _report_call),), target="report"),
-)
+# One loader per stage: the function a step calls, imported when the step is built.
+def _ingest() -> Callable[..., Any]:
+    from ..stages import ingest
+    return ingest.run
 
-STAGE_NAMES = tuple(s.name for s in STAGES)
+
+def _screen() -> Callable[..., Any]:
+    from ..stages import screen
+    return screen.run
+
+
+def _peaks() -> Callable[..., Any]:
+    from ..stages import peaks
+    return peaks.run
+
+
+def _represent() -> Callable[..., Any]:
+    from ..stages import represent
+    return represent.run
+
+
+def _identify() -> Callable[..., Any]:
+    from ..stages import identify
+    return identify.run
+
+
+def _validate() -> Callable[..., Any]:
+    from ..stages import validate
+    return validate.run
+
+
+def _diagnose() -> Callable[..., Any]:
+    from ..stages import diagnose
+    return diagnose.run
+
+
+def _predict() -> Callable[..., Any]:
+    from ..stages import predict
+    return predict.run
+
+
+def _tables() -> Callable[..., Any]:
+    from ..stages import tables
+    return tables.run
+
+
+def _sensitivity() -> Callable[..., Any]:
+    from ..stages import sensitivity
+    return sensitivity.run
+
+
+def _floors() -> Callable[..., Any]:
+    return run_floors
+
+
+def _export() -> Callable[..., Any]:
+    from ..stages import export
+    return export.run
+
+
+def _report() -> Callable[..., Any]:
+    from ..reporting import html
+    return html.run
+
+
+#: name -> (loader, requires, calls, target, locks): :data:`STAGES` without the imports.
+_TABLE: dict[str, tuple[Callable[[], Callable[..., Any]], tuple[str, ...],
+                        tuple[tuple[str, Call], ...], str, str]] = {
+    "ingest": (_ingest, (), (("ingest", _ingest_call),), "archive", "stage"),
+    "screen": (_screen, ("ingest",), (("screen", _archive_call("screen")),), "archive",
+               "stage"),
+    "peaks": (_peaks, ("screen",), (("peaks", _archive_call("peaks")),), "archive", "stage"),
+    "represent": (_represent, ("peaks",), (("represent", _archive_call("represent")),),
+                  "archive", "stage"),
+    "identify": (_identify, ("represent",),
+                 (("identify linear", _archive_call("identify", model="linear")),
+                  ("identify bilinear", _archive_call("identify", model="bilinear"))),
+                 "archive", "stage"),
+    "validate": (_validate, ("identify",), (("validate", _archive_call("validate")),),
+                 "archive", "write"),
+    "diagnose": (_diagnose, ("identify",), (("diagnose linear", _diagnose_call),), "archive",
+                 "stage"),
+    "predict": (_predict, ("represent",), (("predict", _predict_call),), "archive", "write"),
+    "tables": (_tables, ("ingest",), (("tables", _tables_call),), "tables", "stage"),
+    "sensitivity": (_sensitivity, ("ingest",),
+                    (("sensitivity", _archive_call("sensitivity")),), "archive", "write"),
+    "floors": (_floors, (), (("floors", _floors_call),), "floors", "none"),
+    "export": (_export, ("ingest",), (("export", _export_call),), "mcap", "none"),
+    "report": (_report, ("ingest",), (("report", _report_call),), "report", "none"),
+}
+
+STAGE_NAMES = tuple(_TABLE)
+
+
+def _build(name: str, /) -> StageSpec:
+    load, requires, calls, target, locks = _TABLE[name]
+    return StageSpec(name, load(), requires, calls, target=target, locks=locks)
+
+
+def __getattr__(name: str) -> Any:
+    """:data:`STAGES`, every step in order, built (and kept) when first asked for."""
+    if name == "STAGES":
+        globals()["STAGES"] = table = tuple(_build(n) for n in STAGE_NAMES)
+        return table
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _stages() -> tuple[StageSpec, ...]:
+    """:data:`STAGES` (as set, e.g. by a test, or built now)."""
+    table = globals().get("STAGES")
+    return table if table is not None else __getattr__("STAGES")
 
 
 def spec(name: str, /) -> StageSpec:
-    """The :class:`StageSpec` called ``name``.
+    """The :class:`StageSpec` called ``name`` (only its own stage's modules are imported,
+    unless :data:`STAGES` has been built or set).
 
     Raises
     ------
     ConfigError
         If no stage has that name (with a "did you mean").
     """
-    for s in STAGES:
+    table = globals().get("STAGES")
+    for s in table if table is not None else ():
         if s.name == name:
             return s
-    close = difflib.get_close_matches(name, STAGE_NAMES, n=1)
-    hint = f" (did you mean {close[0]!r}?)" if close else f" (stages: {', '.join(STAGE_NAMES)})"
+    if table is None and name in _TABLE:
+        return _build(name)
+    names = tuple(s.name for s in table) if table is not None else STAGE_NAMES
+    close = difflib.get_close_matches(name, names, n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else f" (stages: {', '.join(names)})"
     raise ConfigError(f"unknown stage {name!r}{hint}", field="stage")
 
 
@@ -262,11 +374,12 @@ def select(*, from_stage: str | None = None, to_stage: str | None = None,
         raise ConfigError("give either --only or --from/--to, not both", field="stage")
     if only:
         return [spec(only)]
-    lo = STAGES.index(spec(from_stage)) if from_stage else 0
-    hi = STAGES.index(spec(to_stage)) + 1 if to_stage else len(STAGES)
+    stages = _stages()
+    lo = stages.index(spec(from_stage)) if from_stage else 0
+    hi = stages.index(spec(to_stage)) + 1 if to_stage else len(stages)
     if hi <= lo:
         raise ConfigError(f"--to {to_stage} comes before --from {from_stage}", field="stage")
-    return list(STAGES[lo:hi])
+    return list(stages[lo:hi])
 
 
 def _records(path: Path) -> dict[str, str]:
@@ -328,22 +441,62 @@ def _write_stamp(ctx: Context, entry: Mapping[str, Any]) -> None:
     _stamp_path(ctx.out, name, failed=ok).unlink(missing_ok=True)
 
 
+@contextlib.contextmanager
+def archive_lock(out: str | Path, /, *, waited: list[float] | None = None) -> Iterator[None]:
+    """Hold the exclusive lock of ``out/archive.h5``'s writers (``out/.archive.lock``).
+
+    A stage rewrites the archive by copying it, changing the copy and renaming it over
+    the original (:func:`pipeline.io.archive.update`): readers always see a whole file,
+    but two writers at once would lose one's changes. ``make run`` runs stages side by
+    side, so every writer holds this lock (``flock``: released when the process ends,
+    however it ends) while it writes: the whole stage, or only its rewrite for the
+    stages whose :attr:`StageSpec.locks` is 'write'. Blocks until the lock is free; the
+    seconds it waited are appended to ``waited`` when given.
+
+    Raises
+    ------
+    OSError
+        If the lock file cannot be created in ``out``.
+    """
+    fd = os.open(Path(out) / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        t0 = time.perf_counter()
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        if waited is not None:
+            waited.append(time.perf_counter() - t0)
+        yield
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock
+
+
 def _call_stage(ctx: Context, s: StageSpec) -> dict[str, Any]:
-    """Run one stage's calls; return its entry of the run summary."""
+    """Run one stage's calls; return its entry of the run summary (``seconds``: the
+    stage's time without its waits for the archive's lock, ``lock_wait_s`` when it
+    waited).
+    """
     t0 = time.perf_counter()
     fn = s.run
     results: dict[str, Any] = {}
     ran = False
-    for label, make_call in s.calls:
-        before = _snapshot(ctx, s)
-        arg, kwargs = make_call(ctx)
-        result = fn(arg, **kwargs)
-        results[label] = result
-        skipped = isinstance(result, Mapping) and bool(result.get("skipped"))
-        changed = _snapshot(ctx, s) != before
-        ran = ran or (changed and not skipped)
+    waits: list[float] = []
+    held = (archive_lock(ctx.out, waited=waits) if s.locks == "stage"
+            else contextlib.nullcontext())
+    with held:
+        for label, make_call in s.calls:
+            before = _snapshot(ctx, s)
+            arg, kwargs = make_call(ctx)
+            if s.locks == "write":
+                kwargs["lock"] = lambda: archive_lock(ctx.out, waited=waits)
+            results[label] = fn(arg, **kwargs)
+            result = results[label]
+            skipped = isinstance(result, Mapping) and bool(result.get("skipped"))
+            changed = _snapshot(ctx, s) != before
+            ran = ran or (changed and not skipped)
+    wait = sum(waits)
     entry: dict[str, Any] = {"stage": s.name, "status": "ran" if ran else "current",
-                             "seconds": round(time.perf_counter() - t0, 3)}
+                             "seconds": round(time.perf_counter() - t0 - wait, 3)}
+    if wait >= 0.05:
+        entry["lock_wait_s"] = round(wait, 3)
     entry["summary"] = results[s.calls[0][0]] if len(s.calls) == 1 else results
     entry["result"] = key_result(s.name, entry["summary"])
     entry["warnings"] = stage_warnings(s.name, entry["summary"])
@@ -602,6 +755,8 @@ def summary_from_stamps(out: str | Path, /) -> dict[str, Any]:
 
 def _verdict_table(summary: Mapping[str, Any]) -> str:
     """The diagnosis verdict as ``pipeline diagnose`` prints it, indented."""
+    from ..reporting import diagnose as diagnose_report
+
     return "\n".join(("  " + line) if line else "" for line in
                      diagnose_report.format_verdict(summary).splitlines())
 
@@ -671,6 +826,7 @@ def brief(result: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["STAGES", "STAGE_NAMES", "StageSpec", "run", "run_floors", "select", "spec",
+__all__ = ["STAGES", "STAGE_NAMES", "StageSpec", "archive_lock", "run", "run_floors",
+           "select", "spec",
            "failed_trials", "text", "table", "brief", "key_result", "stage_warnings",
            "summary_from_stamps"]
