@@ -1008,11 +1008,9 @@ def sample_batch(params: Mapping[str, Any], /, *, sample_times, body: str = "lin
                              f"{np.shape(measured)}", field="measured")
         if not np.all(np.isfinite(meas)):
             raise ModelError("measured contains non-finite values", field="measured")
-        meas = np.ascontiguousarray(meas)
     else:
         meas = np.zeros((1, K))
-    return _execute(np.ascontiguousarray(par), np.ascontiguousarray(st[:, 0]),
-                    np.ascontiguousarray(D), nk, meas, have_meas, K,
+    return _execute(par, st[:, 0], D, nk, meas, have_meas, K,
                     return_samples=return_samples, rigid=rigid, two_body=bool(two_body),
                     sensor=bool(sensor), clip=damper == "clip", g=float(g),
                     serial_below=serial_below)
@@ -1023,6 +1021,12 @@ def _execute(par: np.ndarray, t_first: np.ndarray, D: np.ndarray, nk: np.ndarray
              rigid: bool, two_body: bool, sensor: bool, clip: bool, g: float,
              serial_below: int, stop_above: np.ndarray | None = None) -> SampledResult:
     """Run the checked batch (:func:`sample_batch` after its checks; :class:`Sampler`)."""
+    # numba compiles one specialisation per array layout: hand it writable C arrays only
+    # (a one-set batch's instants are a read-only broadcast view), so one is compiled
+    par, t_first, D, nk, meas = (np.require(a, requirements=("C", "W"))
+                                 for a in (par, t_first, D, nk, meas))
+    if stop_above is not None:
+        stop_above = np.require(stop_above, float, ("C", "W"))
     n_sets = par.shape[1]
     M = np.empty(n_sets, np.int64)
     _steps(par, D, rigid, two_body, M)
@@ -1145,8 +1149,8 @@ class Sampler:
                         sensor=bool(o.get("sensor", False)),
                         clip=o.get("damper", "clip") == "clip", g=float(o.get("g", 9.81)),
                         serial_below=int(o.get("serial_below", SERIAL_BELOW)),
-                        stop_above=None if stop_above is None else np.ascontiguousarray(
-                            np.broadcast_to(np.asarray(stop_above, float), (n_sets,))))
+                        stop_above=None if stop_above is None else
+                        np.broadcast_to(np.asarray(stop_above, float), (n_sets,)))
 
     def _prepare(self, names: tuple[str, ...]) -> None:
         """The packed rows of the fixed parameters (one column), as :func:`sample_batch`

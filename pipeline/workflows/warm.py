@@ -60,10 +60,7 @@ def _exact() -> None:
     from ..model import exact
 
     t = np.arange(3) * 1e-3
-    # the serial entry twice: one parameter set gives it read-only sample instants (a
-    # broadcast view), several a copy, and numba compiles each layout apart (identify
-    # uses both: the second cost about 10 s of identify's first run); then the parallel one
-    for n in (1, 2, exact.SERIAL_BELOW):
+    for n in (1, exact.SERIAL_BELOW):  # the serial and the parallel entry
         exact.sample_batch({k: np.full(n, v) for k, v in _PLATE.items()}, sample_times=t,
                            measured=np.zeros(3), return_samples=True)
 
