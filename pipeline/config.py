@@ -294,9 +294,16 @@ class DiagnoseConfig:
     pre_s: float = 0.003
     """Samples before the impact start included in the gap (phase 'before A'), in s."""
     ident_trials: int = 5
-    """Identification data: the identification test's representative trial plus the
-    accepted repetitions closest to the test's average, this many in all (1: the
+    """Identification data, this many trials in all, taken in turn from the identification
+    test and each of ``joint_tests``: each test's representative trial first, then its
+    accepted repetitions closest to the test's average (1: the identification test's
     representative only, as identify)."""
+    joint_tests: list[str] = field(default_factory=lambda: ["T04"])
+    """Tests identified jointly with the identification test (another drop height, as
+    ``[predict] fit_tests``). One height does not pin what changes with the impact: a
+    bilinear child fitted on T02 alone has equally good optima that predict the other
+    heights several times worse than the truth. A listed test the session lacks (no
+    accepted trial) is left out with a warning; [] fits on the identification test alone."""
     heldout_per_test: int = 8
     """Held-out trials drawn per drop height (0: all accepted ones not used to fit)."""
     dt: float = 1e-5

@@ -178,3 +178,33 @@ def test_mixed_plate_rates_are_refused(plate_case, monkeypatch):
     monkeypatch.setattr(diagnose, "trial_data", fake)
     with pytest.raises(ArchiveError, match=r"different plate rates \(1000 Hz: .*; 2000 Hz: "):
         diagnose.run(archive, config=FAST.diagnose, force=True)
+
+
+def test_identification_data_alternate_between_the_joint_tests(plate_case):
+    """ident_trials are taken in turn from T02 and [diagnose] joint_tests (each test's
+    representative first, then its repetitions closest to its average), never held out;
+    a joint test the session lacks is left out with a warning that names it."""
+    from pipeline.io import archive as arc
+
+    _, archive = plate_case
+    with arc.open_read(archive) as f:
+        prob, _, _, _, warnings = diagnose.load_problem(f, config=FAST.diagnose,
+                                                        identify=FAST.identify)
+        reps = {t: str(arc.read_dict(f[f"tests/{t}/represent"])["representative"])
+                for t in ("T02", "T04")}
+        cfg = cfgmod.from_dict({"diagnose": {"joint_tests": ["T04", "T09"],
+                                             "ident_trials": 3}}).diagnose
+        prob3, _, _, _, warnings3 = diagnose.load_problem(f, config=cfg,
+                                                          identify=FAST.identify)
+        alone = cfgmod.from_dict({"diagnose": {"joint_tests": []}}).diagnose
+        prob1, *_ = diagnose.load_problem(f, config=alone, identify=FAST.identify)
+    assert warnings == []
+    tests = [t.test for t in prob.ident]
+    assert tests == ["T02", "T04", "T02", "T04", "T02"]
+    assert [prob.ident[0].trial_id, prob.ident[1].trial_id] == [reps["T02"], reps["T04"]]
+    assert not {t.trial_id for t in prob.ident} & {t.trial_id for t in prob.heldout}
+    assert [t.test for t in prob3.ident] == ["T02", "T04", "T02"]
+    assert warnings3 == ["[diagnose] joint_tests: T09 has no usable represented trial in "
+                         "this session; identified without it"]
+    n_t02 = sum(t.test == "T02" for t in prob1.trials)
+    assert {t.test for t in prob1.ident} == {"T02"} and len(prob1.ident) == min(5, n_t02)

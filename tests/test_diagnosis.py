@@ -241,3 +241,40 @@ def test_restarts_keep_the_best_refined_run():
     assert f2.n_evaluations > f1.n_evaluations
     with pytest.raises(ModelError, match=r"restarts must be >= 1, got 0"):
         dg.fit(spec, trials, ctx=CTX, settings=replace(one, restarts=0))
+
+
+def test_sensor_lag_is_the_butterworth_group_delay():
+    """ModelSpec.lag of a sensor period p is the low-frequency group delay sqrt(2)/omega_c
+    of H(s) = wc^2 / (s^2 + sqrt(2) wc s + wc^2), its phase slope at 1 Hz (rtol 1e-4);
+    0 for the ideal sensor and for models without a sensor."""
+    spec = fx.ModelSpec.baseline("linear").plus("sensor_bandwidth")
+    x = np.array([[0.6, 70.0, 0.25, p] for p in (0.0, 1.0, 3.3)])
+    lag = spec.lag(x, ctx=CTX)
+    for p, got in zip((1.0, 3.3), lag[1:]):
+        wc = 2 * math.pi / (p * 1e-3)
+        w = 2 * math.pi * 1.0
+        phase = -math.atan2(math.sqrt(2) * w * wc, wc * wc - w * w)
+        assert_allclose(got, -phase / w, rtol=1e-4)
+    assert lag[0] == 0.0
+    assert_allclose(fx.ModelSpec.baseline("linear").lag(x[:, :3], ctx=CTX), 0.0)
+    with pytest.raises(ModelError, match="expected 4 coordinates per set, got 3"):
+        spec.lag(x[:, :3], ctx=CTX)
+
+
+def test_fit_recovers_a_sensor_cutoff_whose_lag_the_shift_would_follow():
+    """Data from the linear + sensor model (period 3.3 ms: 300 Hz) whose detected onset is
+    late by the filter's delay. The fit's shift is counted from the model's lag, so the
+    search finds the cutoff (rtol 2 %) and a net shift near 0; counted from 0, the
+    period-shift valley is narrow and diagonal and the search stayed at the ideal sensor
+    (checked: period < 0.01 ms before ModelSpec.lag)."""
+    spec = fx.ModelSpec.baseline("linear").plus("sensor_bandwidth")
+    truth = [0.6, 70.0, 0.25, 3.3]
+    lag = float(spec.lag(np.array([truth]), ctx=CTX)[0])
+    st = replace(ST, popsize=8, maxiter=40, restarts=1)
+    trials = [_trial(spec, truth, height=0.5, phase=p, tau=lag, tid=f"t{i}")
+              for i, p in enumerate((0.2, 0.55, 0.8))]
+    base = dg.fit(fx.ModelSpec.baseline("linear"), trials, ctx=CTX, settings=st)
+    f = dg.fit(spec, trials, ctx=CTX, settings=st, starts=[base.values])
+    assert_allclose(f.values["sensor_period_ms"], 3.3, rtol=0.02)
+    assert abs(f.values[dg.SHIFT]) < 2e-5
+    assert f.cost < 1e-3 * base.cost

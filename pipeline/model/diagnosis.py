@@ -229,8 +229,9 @@ class Simulator:
     def rss(self, x: np.ndarray, trials: Sequence[TrialData], *, stop: float,
             shift: np.ndarray | None = None) -> np.ndarray:
         """Residual sum of squares (N^2) over the samples in (0, stop] of all ``trials``,
-        one value per row of ``x``; the model is evaluated at ``t + shift`` (s, one shift
-        per row, 0 if None). Unstable or failed sets cost +inf.
+        one value per row of ``x``; the model is evaluated at ``t + shift + lag`` (s, one
+        shift per row; ``lag`` the model's :meth:`ModelSpec.lag`), at ``t`` if ``shift``
+        is None. Unstable or failed sets cost +inf.
 
         Exact sampler: one call per trial, every row sampled exactly at its shifted
         instants. Kernel: one call for all (trial, row) pairs, recorded on the step grid
@@ -240,8 +241,9 @@ class Simulator:
 
         x = np.atleast_2d(x)
         nx = x.shape[0]
-        tau = np.zeros(nx) if shift is None else np.broadcast_to(np.asarray(shift, float),
-                                                                  (nx,))
+        # the nuisance shift is counted from the model's own lag (ModelSpec.lag)
+        tau = np.zeros(nx) if shift is None else (
+            np.broadcast_to(np.asarray(shift, float), (nx,)) + self.spec.lag(x, ctx=self.ctx))
         sel = [tr.mask(start=0.0, stop=stop, after_contact=True) for tr in trials]
         self.n_sims += nx * len(trials)
         if self.exact:
@@ -303,8 +305,11 @@ class Simulator:
         x = np.atleast_2d(x)
         if x.shape[0] != 1:
             raise ModelError("predict takes one parameter vector", field="x")
-        # the grid covers the latest sample at the largest alignment shift
-        t_end = max(float(tr.t.max()) for tr in trials) + max(self.settings.max_shift, 0.0)
+        # the alignment searches shifts around the model's own lag (as the fits do); the
+        # grid covers the latest sample at the largest shift
+        smax = self.settings.max_shift
+        lag = float(self.spec.lag(x, ctx=self.ctx)[0]) if smax > 0 else 0.0
+        t_end = max(float(tr.t.max()) for tr in trials) + max(smax, 0.0) + lag
         p = self._params(np.repeat(x, len(trials), axis=0),
                          np.array([tr.height for tr in trials]))
         self.n_sims += len(trials)
@@ -323,10 +328,9 @@ class Simulator:
                                            return_samples=True, g=self.settings.g,
                                            **self.flags).samples
         preds = []
-        smax = self.settings.max_shift
         for j, tr in enumerate(trials):
             if smax > 0:
-                preds.append(aligned(tr, grid, curves[j], max_shift=smax,
+                preds.append(aligned(tr, grid, curves[j], max_shift=smax, center=lag,
                                      step=self.settings.shift_step,
                                      start=-self.settings.pre,
                                      stop=self.settings.eval_window))
@@ -337,9 +341,9 @@ class Simulator:
 
 
 def aligned(trial: TrialData, grid: np.ndarray, curve: np.ndarray, /, *, max_shift: float,
-            step: float, start: float, stop: float) -> np.ndarray:
-    """The model curve at ``trial.t + tau`` with the shift ``|tau| <= max_shift`` (s) that
-    best matches the measured samples in ``[start, stop]``.
+            step: float, start: float, stop: float, center: float = 0.0) -> np.ndarray:
+    """The model curve at ``trial.t + tau`` with the shift ``|tau - center| <= max_shift``
+    (s) that best matches the measured samples in ``[start, stop]``.
 
     The impact instant is a nuisance: the screen detects it on the measured signal, and
     its bias depends on how the force rises (a sensor low-pass, a softer contact, the drop
@@ -347,13 +351,14 @@ def aligned(trial: TrialData, grid: np.ndarray, curve: np.ndarray, /, *, max_shi
     alignment. ``curve`` is the simulated plate force on the step ``grid`` (from 0 s);
     it is 0 before contact.
     """
-    taus = np.arange(-max_shift, max_shift + 0.5 * step, step)
+    offs = np.arange(-max_shift, max_shift + 0.5 * step, step)
+    taus = center + offs
     m = trial.mask(start=start, stop=stop)
     tt = trial.t[m][None, :] + taus[:, None]
     y = np.where(tt >= 0.0, np.interp(tt, grid, curve), 0.0)
     sse = np.sum((trial.measured[m][None, :] - y) ** 2, axis=1)
-    # prefer the smallest |tau| among equal costs (argmin over |tau|-sorted order)
-    order = np.argsort(np.abs(taus), kind="stable")
+    # prefer the shift nearest the center among equal costs (argmin in that order)
+    order = np.argsort(np.abs(offs), kind="stable")
     tau = float(taus[order[int(np.argmin(sse[order]))]])
     t = trial.t + tau
     return np.where(t >= 0.0, np.interp(t, grid, curve), 0.0)

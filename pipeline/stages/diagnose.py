@@ -22,9 +22,10 @@ Data (all SI; times relative to each trial's impact instant)
   error), for the frequency bands and the ISO/TS 18571 time step;
 * the search ranges and ``g``: the ``[identify]`` section;
 * the gap: samples from ``-pre_s`` to ``eval_window_s`` after impact;
-* identification data: the identification test's representative trial plus the
-  ``ident_trials - 1`` accepted repetitions closest to its average (represent stage);
-  models are fitted on their samples in ``(0, fit_window_s]``;
+* identification data: ``ident_trials`` trials taken in turn from the identification test
+  and each of ``joint_tests`` (default T04: a second drop height), each test's
+  representative trial first, then its accepted repetitions closest to its average
+  (represent stage); models are fitted on their samples in ``(0, fit_window_s]``;
 * held-out data: up to ``heldout_per_test`` other accepted trials per drop height (a
   seeded draw), never an identification trial.
 
@@ -77,7 +78,8 @@ def _ident_test(f: h5py.File, identify: IdentifyConfig) -> str:
     return _common.ArchiveView(f).identify_config("linear").identification_test
 
 
-def inputs(f: h5py.File, /, *, identify: IdentifyConfig | None = None) -> list[str]:
+def inputs(f: h5py.File, /, *, identify: IdentifyConfig | None = None,
+           config: DiagnoseConfig | None = None) -> list[str]:
     """Archive paths this stage reads (for the input hash)."""
     identify = identify or IdentifyConfig()
     paths = ["session"]
@@ -88,7 +90,9 @@ def inputs(f: h5py.File, /, *, identify: IdentifyConfig | None = None) -> list[s
             for tid in _common.accepted_ids(f):
                 paths += [f"trials/{tid}/peaks", f"trials/{tid}/raw/plate",
                           f"trials/{tid}/raw/markers"]
-    paths.append(f"tests/{_ident_test(f, identify)}/represent")
+    test = _ident_test(f, identify)
+    paths += [f"tests/{t}/represent" for t in dict.fromkeys([test, *(config or
+                                                                    DiagnoseConfig()).joint_tests])]
     # the identify optima are a cross-check of the baseline search (start_check)
     paths += ["identify/linear", "identify/bilinear"]
     return paths
@@ -164,17 +168,52 @@ def trial_data(view: _common.ArchiveView, trial_id: str, /, *, config: DiagnoseC
                         _head_speed(view.trial(trial_id), t_imp, g)), w.rate_hz
 
 
+def _ident_ids(view: _common.ArchiveView, test: str, rep_id: str,
+               dist: Mapping[str, float], by_id: Mapping[str, dg.TrialData], /, *,
+               config: DiagnoseConfig, warnings: list[str]) -> list[str]:
+    """The identification trials: ``config.ident_trials`` in all, taken in turn from
+    ``test`` and each of ``config.joint_tests`` (representative first, then the
+    repetitions closest to the test's average); a joint test without a usable trial is
+    left out with a warning."""
+    queues = [[rep_id] + [tid for _, tid in sorted(
+        (d, tid) for tid, d in dist.items()
+        if tid in by_id and tid != rep_id and by_id[tid].test == test)]]
+    for jt in config.joint_tests:
+        if jt == test:
+            continue
+        path = f"tests/{jt}/represent"
+        rep = view.represent(jt) if path in view.f else None
+        if rep is None or str(rep.get("representative")) not in by_id:
+            warnings.append(f"[diagnose] joint_tests: {jt} has no usable represented trial "
+                            f"in this session; identified without it")
+            continue
+        r = str(rep["representative"])
+        d_j = rep.get("distances") or {}
+        queues.append([r] + [tid for _, tid in sorted(
+            (d, tid) for tid, d in d_j.items()
+            if tid in by_id and tid != r and by_id[tid].test == jt)])
+    out: list[str] = []
+    depth = 0
+    while len(out) < max(config.ident_trials, 1) and any(depth < len(q) for q in queues):
+        for q in queues:
+            if depth < len(q) and len(out) < max(config.ident_trials, 1):
+                out.append(q[depth])
+        depth += 1
+    return out
+
+
 def load_problem(f: h5py.File, /, *, config: DiagnoseConfig, identify: IdentifyConfig
-                 ) -> tuple[dg.Problem, float, list[dict[str, str]], list[dict[str, float]]]:
+                 ) -> tuple[dg.Problem, float, list[dict[str, str]], list[dict[str, float]],
+                            list[str]]:
     """Read everything the diagnosis needs.
 
     Returns
     -------
-    problem, rate_hz, excluded, starts
+    problem, rate_hz, excluded, starts, warnings
         ``rate_hz`` is the plate's sample rate of the usable trials; ``excluded`` lists
         accepted trials that could not be used, with the reason (every trial accounted
         for); ``starts`` are the ``/identify`` optima (a cross-check of the search, not
-        start points).
+        start points); ``warnings`` what the user should know (a joint test left out).
 
     Raises
     ------
@@ -198,7 +237,7 @@ def load_problem(f: h5py.File, /, *, config: DiagnoseConfig, identify: IdentifyC
     represented = view.represent(test)
     rep_id = str(represented["representative"])
     dist = represented.get("distances") or {}
-    trials, rates, excluded = [], {}, []
+    trials, rates, excluded, warnings = [], {}, [], []
     for tid in view.accepted():
         try:
             tr, rate = trial_data(view, tid, config=config, g=identify.g)
@@ -217,9 +256,8 @@ def load_problem(f: h5py.File, /, *, config: DiagnoseConfig, identify: IdentifyC
     if rep_id not in by_id:
         raise ArchiveError(f"representative trial {rep_id!r} of {test} is not usable",
                            file=f.filename, field=f"{rp}/representative")
-    others = sorted((d, tid) for tid, d in dist.items()
-                    if tid in by_id and tid != rep_id and by_id[tid].test == test)
-    ident_ids = [rep_id] + [tid for _, tid in others[: max(config.ident_trials, 1) - 1]]
+    ident_ids = _ident_ids(view, test, rep_id, dist, by_id, config=config,
+                           warnings=warnings)
     rng = np.random.default_rng(config.seed)
     heldout = []
     for t_name in sorted({t.test for t in trials}):
@@ -239,7 +277,7 @@ def load_problem(f: h5py.File, /, *, config: DiagnoseConfig, identify: IdentifyC
             starts.append({k: float(v) for k, v in p.items() if not k.endswith("_si")})
     prob = dg.Problem(ctx, tuple(by_id[i] for i in ident_ids), tuple(heldout), tuple(trials),
                       noise)
-    return prob, next(iter(rates)), excluded, starts
+    return prob, next(iter(rates)), excluded, starts, warnings
 
 
 def _check(config: DiagnoseConfig, baseline: str) -> None:
@@ -336,11 +374,12 @@ def run(archive_path: str | Path, /, *, config: DiagnoseConfig | None = None,
                   "identify": {k: v for k, v in cfgmod.as_dict(identify).items()
                                if k in _IDENTIFY_KEYS}}
     with arc.open_read(archive_path) as f:
-        ih = _common.hash_groups(f, inputs(f, identify=identify))
+        ih = _common.hash_groups(f, inputs(f, identify=identify, config=config))
         if _common.skip_if_current(f, _record(baseline), config=record_cfg, input_hash=ih,
                                    force=force):
             return {**summary(archive_path, baseline=baseline), "skipped": True}
-        prob, rate, excluded, starts = load_problem(f, config=config, identify=identify)
+        prob, rate, excluded, starts, warnings = load_problem(f, config=config,
+                                                              identify=identify)
     st = dg.settings(config, identify, rate_hz=rate)
     try:
         with task(f"diagnose {baseline}", unit="fits") as t:
@@ -353,6 +392,7 @@ def run(archive_path: str | Path, /, *, config: DiagnoseConfig | None = None,
     pub = _public(result)
     pub["excluded_trials"] = excluded
     pub["n_accepted"] = len(prob.trials) + len(excluded)
+    pub["warnings"] = warnings
     doc = json.loads(arc.dumps(pub))
     with arc.update(archive_path) as f:
         g = arc.replace_group(f.require_group(STAGE), baseline)

@@ -137,7 +137,7 @@ def run(archive: str | Path, /, *, effects: Sequence[str], baseline: str,
     """
     t0 = time.perf_counter()
     with arc.open_read(archive) as f:
-        prob, rate, _, _ = diagnose.load_problem(f, config=config, identify=identify)
+        prob, rate, *_ = diagnose.load_problem(f, config=config, identify=identify)
     st = dataclasses.replace(dg.settings(config, identify, rate_hz=rate),
                              restarts=ORACLE_RESTARTS, jobs=1)
     sc = summary["scales"]

@@ -204,6 +204,15 @@ class Effect:
         """Physical quantities derived from fitted ``values`` (for reports); default none."""
         return {}
 
+    def lag(self, values: Mapping[str, np.ndarray], ctx: ModelContext, /) -> np.ndarray:
+        """Delay (s, one per set) the effect gives the measured force; default 0.
+
+        The fits' nuisance time shift (the detected impact instant's bias) is offset by
+        it, so that the shift and the effect's own parameters stay uncoupled: a lag the
+        shift had to follow makes a narrow diagonal valley a population search misses.
+        """
+        return np.zeros(np.shape(next(iter(values.values()), 0.0)))
+
     def applicable(self, effects: tuple[str, ...], /) -> str | None:
         """None if the effect can be added to a model that has ``effects``, else why not."""
         if self.name in effects:
@@ -434,6 +443,29 @@ class ModelSpec:
             col += len(ps)
             params = eff.apply(params, vals, ctx)
         return params
+
+    def lag(self, x: np.ndarray, /, *, ctx: ModelContext) -> np.ndarray:
+        """The model's delay of the measured force (s, one per row of ``x``): the sum of
+        its effects' :meth:`Effect.lag`; the offset of a fit's nuisance time shift.
+
+        Raises
+        ------
+        ModelError
+            If ``x`` has the wrong number of columns.
+        """
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        coords = self.coordinates(ctx)
+        if x.shape[1] != len(coords):
+            raise ModelError(f"expected {len(coords)} coordinates per set, got {x.shape[1]}",
+                             field="x")
+        out = np.zeros(x.shape[0])
+        col = 3
+        for e in self.effects:
+            eff = get(e)
+            ps = eff.parameters(ctx)
+            out = out + eff.lag({p.name: x[:, col + i] for i, p in enumerate(ps)}, ctx)
+            col += len(ps)
+        return out
 
 
 def plate_si(ctx: ModelContext, *, mass_ratio=1.0, freq_ratio=1.0,
