@@ -427,6 +427,22 @@ def test_limit_ratio_and_goal(diag, oracle, text, met):
         assert why.endswith("(misses: 2x within noise)")
 
 
+def test_a_limit_extrapolated_beyond_the_sweep_is_a_bound_not_a_ratio():
+    """Logistic fits whose s90 lies above the largest swept strength (no strength reached
+    90 %) are shown as '> s_max' and give no ratio; one within the sweep still does."""
+    sw = [0.2, 0.5, 1.0]
+    d = {"status": "fitted", "s90": 3.2, "lo": 0.98, "hi": None, "strengths": sw}
+    o = {"status": "fitted", "s90": 4.1, "lo": 0.93, "hi": None, "strengths": sw}
+    ratio, txt, ok, why = dc._ratio_reason("bilinear_body", d, o, {})
+    assert (ratio, txt, ok) == (None, "n/a", None)
+    assert why == "the oracle does not reach 90 % at the swept strengths"
+    assert dc.format_limit(d) == "> 1 (fit 3.2 [0.98, ?])"
+    inside = {"status": "fitted", "s90": 0.4, "lo": 0.3, "hi": 0.6, "strengths": sw}
+    assert dc._ratio_reason("two_body", inside, {**inside, "s90": 0.25}, {})[1] == "1.60"
+    low = {"status": "fitted", "s90": 0.1, "lo": None, "hi": 0.15, "strengths": sw}
+    assert dc.format_limit(low) == "<= 0.2 (fit 0.1 [?, 0.15])"
+
+
 def test_impact_velocity_limit_names_its_physics():
     _, _, ok, why = dc._ratio_reason("impact_velocity", {"status": "fitted", "s90": 0.3},
                                      {"status": "above", "lo": 1.0}, {})

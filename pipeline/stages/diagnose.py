@@ -3,8 +3,8 @@ it shrinks (``pipeline diagnose ARCHIVE --baseline rigid|linear|bilinear``).
 
 Inputs (read through :class:`pipeline.stages._common.ArchiveView`): ``/session``, every
 accepted trial's ``raw/plate`` and ``raw/markers``, ``screen`` (sub-sample impact instant,
-tare definition) and ``peaks`` (A, B, D), the identification test's ``represent`` (its
-representative trial and distances to the average) and, if present, ``/identify/<model>``
+tare definition) and ``peaks`` (A, B, D), the identification and joint tests' ``represent``
+(representative trial, distances to the average) and, if present, ``/identify/<model>``
 (only as a cross-check of the baseline search, ``baseline_fit.start_check``; never a start
 point, so the result does not depend on whether identify ran). Output:
 ``/diagnose/<baseline>`` (attrs ``summary__json``: the ``--json`` document;
@@ -90,9 +90,8 @@ def inputs(f: h5py.File, /, *, identify: IdentifyConfig | None = None,
             for tid in _common.accepted_ids(f):
                 paths += [f"trials/{tid}/peaks", f"trials/{tid}/raw/plate",
                           f"trials/{tid}/raw/markers"]
-    test = _ident_test(f, identify)
-    paths += [f"tests/{t}/represent" for t in dict.fromkeys([test, *(config or
-                                                                    DiagnoseConfig()).joint_tests])]
+    joint = (config or DiagnoseConfig()).joint_tests
+    paths += [f"tests/{t}/represent" for t in dict.fromkeys([_ident_test(f, identify), *joint])]
     # the identify optima are a cross-check of the baseline search (start_check)
     paths += ["identify/linear", "identify/bilinear"]
     return paths
@@ -168,38 +167,23 @@ def trial_data(view: _common.ArchiveView, trial_id: str, /, *, config: DiagnoseC
                         _head_speed(view.trial(trial_id), t_imp, g)), w.rate_hz
 
 
-def _ident_ids(view: _common.ArchiveView, test: str, rep_id: str,
-               dist: Mapping[str, float], by_id: Mapping[str, dg.TrialData], /, *,
-               config: DiagnoseConfig, warnings: list[str]) -> list[str]:
-    """The identification trials: ``config.ident_trials`` in all, taken in turn from
-    ``test`` and each of ``config.joint_tests`` (representative first, then the
-    repetitions closest to the test's average); a joint test without a usable trial is
-    left out with a warning."""
-    queues = [[rep_id] + [tid for _, tid in sorted(
-        (d, tid) for tid, d in dist.items()
-        if tid in by_id and tid != rep_id and by_id[tid].test == test)]]
-    for jt in config.joint_tests:
-        if jt == test:
+def _ident_ids(view: _common.ArchiveView, tests: list[str],
+               by_id: Mapping[str, dg.TrialData], n: int, warnings: list[str]) -> list[str]:
+    """``n`` identification trials taken in turn from ``tests`` (each test's representative
+    first, then its repetitions closest to its average); a test after the first without
+    a usable representative is left out with a warning."""
+    queues = []
+    for t in tests:
+        rep = view.represent(t) if f"tests/{t}/represent" in view.f else {}
+        r = str(rep.get("representative"))
+        if r not in by_id:
+            warnings.append(f"[diagnose] joint_tests: {t} has no usable represented trial "
+                            "in this session; identified without it")
             continue
-        path = f"tests/{jt}/represent"
-        rep = view.represent(jt) if path in view.f else None
-        if rep is None or str(rep.get("representative")) not in by_id:
-            warnings.append(f"[diagnose] joint_tests: {jt} has no usable represented trial "
-                            f"in this session; identified without it")
-            continue
-        r = str(rep["representative"])
-        d_j = rep.get("distances") or {}
-        queues.append([r] + [tid for _, tid in sorted(
-            (d, tid) for tid, d in d_j.items()
-            if tid in by_id and tid != r and by_id[tid].test == jt)])
-    out: list[str] = []
-    depth = 0
-    while len(out) < max(config.ident_trials, 1) and any(depth < len(q) for q in queues):
-        for q in queues:
-            if depth < len(q) and len(out) < max(config.ident_trials, 1):
-                out.append(q[depth])
-        depth += 1
-    return out
+        near = sorted((d, tid) for tid, d in (rep.get("distances") or {}).items()
+                      if tid in by_id and tid != r and by_id[tid].test == t)
+        queues.append([r] + [tid for _, tid in near])
+    return [q[k] for k in range(max(map(len, queues))) for q in queues if k < len(q)][:n]
 
 
 def load_problem(f: h5py.File, /, *, config: DiagnoseConfig, identify: IdentifyConfig
@@ -233,10 +217,7 @@ def load_problem(f: h5py.File, /, *, config: DiagnoseConfig, identify: IdentifyC
     if f"tests/{test}/represent" not in f:
         _common.require_stage(f, "represent", file=view.file, first=True)
     view.require_accepted(test, stage="diagnose")
-    rp = f"tests/{test}/represent"
-    represented = view.represent(test)
-    rep_id = str(represented["representative"])
-    dist = represented.get("distances") or {}
+    rep_id = view.representative(test)
     trials, rates, excluded, warnings = [], {}, [], []
     for tid in view.accepted():
         try:
@@ -255,9 +236,9 @@ def load_problem(f: h5py.File, /, *, config: DiagnoseConfig, identify: IdentifyC
     by_id = {t.trial_id: t for t in trials}
     if rep_id not in by_id:
         raise ArchiveError(f"representative trial {rep_id!r} of {test} is not usable",
-                           file=f.filename, field=f"{rp}/representative")
-    ident_ids = _ident_ids(view, test, rep_id, dist, by_id, config=config,
-                           warnings=warnings)
+                           file=f.filename, field=f"tests/{test}/represent/representative")
+    ident_ids = _ident_ids(view, list(dict.fromkeys([test, *config.joint_tests])), by_id,
+                           max(config.ident_trials, 1), warnings)
     rng = np.random.default_rng(config.seed)
     heldout = []
     for t_name in sorted({t.test for t in trials}):

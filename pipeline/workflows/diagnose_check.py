@@ -385,10 +385,30 @@ def _oracle_t(r: Mapping[str, Any], effect: str) -> float | None:
     return float(o["t"])
 
 
+def _extrapolated(lim: Mapping[str, Any]) -> str | None:
+    """'above' / 'below' if a fitted limit lies beyond the swept strengths (the logistic
+    extrapolated: no swept strength reached 90 %, or every one did), else None."""
+    s = lim.get("strengths") or []
+    if lim.get("status") != "fitted" or lim.get("s90") is None or not s:
+        return None
+    if lim["s90"] > max(s):
+        return "above"
+    if lim["s90"] < min(s):
+        return "below"
+    return None
+
+
 def _span(lim: Mapping[str, Any]) -> tuple[float, float] | None:
-    """The values a limit's point estimate may take: the estimate itself when fitted,
-    (0, smallest strength] when every session succeeded, [largest, inf) when none did."""
+    """The values a limit's point estimate may take: the estimate itself when fitted
+    within the sweep, (0, smallest strength] when every session succeeded or the fit lies
+    below the sweep, [largest, inf) when none did or the fit lies above it (an
+    extrapolation is not a measured limit)."""
     st = lim.get("status")
+    beyond = _extrapolated(lim)
+    if beyond == "above":
+        return float(max(lim["strengths"])), math.inf
+    if beyond == "below":
+        return 0.0, float(min(lim["strengths"]))
     if st == "fitted" and lim.get("s90") is not None:
         return float(lim["s90"]), float(lim["s90"])
     if st == "below":
@@ -432,9 +452,9 @@ def _ratio_reason(effect: str, diag: Mapping[str, Any], orc: Mapping[str, Any] |
         return ratio, text, False, why + miss
     if known:
         return ratio, text, None, known + miss
-    if orc.get("status") == "above":
+    if orc.get("status") == "above" or _extrapolated(orc) == "above":
         return ratio, text, None, "the oracle does not reach 90 % at the swept strengths" + miss
-    if diag.get("status") == "above":
+    if diag.get("status") == "above" or _extrapolated(diag) == "above":
         return ratio, text, None, ("not named first in 90 % at any swept strength; the "
                                    "sweep does not decide the ratio") + miss
     if diag.get("status") == "below" and orc.get("status") == "below":
@@ -670,6 +690,11 @@ def format_limit(lim: Mapping[str, Any] | None, /) -> str:
     hi = _fmt_s(lim.get("hi")) if lim.get("hi") is not None else "?"
     if lim.get("s90") is None:
         return f"unresolved [{lo}, {hi}]"
+    beyond = _extrapolated(lim)
+    if beyond == "above":
+        return f"> {max(lim['strengths']):g} (fit {_fmt_s(lim['s90'])} [{lo}, {hi}])"
+    if beyond == "below":
+        return f"<= {min(lim['strengths']):g} (fit {_fmt_s(lim['s90'])} [{lo}, {hi}])"
     return f"{_fmt_s(lim['s90'])} [{lo}, {hi}]"
 
 
