@@ -384,3 +384,6 @@ def test_schema_documents_the_new_verdict_keys_and_the_text_shows_them():
     assert "confidence 0.80" in text
     assert "UNEXPLAINED: a structured gap remains" in text
     assert "explain only part of the gap" in text
+    assert "warning" not in text
+    joint = "[diagnose] joint_tests: T04 has no usable represented trial in this session"
+    assert format_verdict({**doc, "warnings": [joint]}).endswith(f"\n  warning: {joint}")

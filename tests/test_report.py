@@ -307,6 +307,8 @@ def test_warnings_that_matter_are_shown_with_the_trials_they_concern(tmp_path):
                      {"trial": "T02_02", "warning": "plate 2 of the file is unreadable"}]}
     doc = json.loads(json.dumps(DIAGNOSIS))
     doc["excluded_trials"] = [{"trial_id": "T02_01", "reason": "window holds a NaN"}]
+    doc["warnings"] = ["[diagnose] joint_tests: T04 has no usable represented trial in this "
+                       "session; identified without it"]
     with arc.update(p) as f:
         arc.write_stage_record(f, "ingest", config={}, input_hash="h-ingest",
                                extra={"summary_json": arc.dumps(summ)})
@@ -329,11 +331,12 @@ def test_warnings_that_matter_are_shown_with_the_trials_they_concern(tmp_path):
     left = {r[0]: r for r in rows_with(w, "trial", "test", "stage", "reason")}
     assert left["T02_03"][2] == "ingest" and left["T02_02"][2] == "screen (rejected)"
     assert left["T02_01"][2] == "diagnose (linear)" and "NaN" in left["T02_01"][3]
+    assert rows_with(w, "stage", "warning") == [["diagnose (linear)", doc["warnings"][0]]]
     assert res["warnings"] == {"ingest": 1 + 1, "plate": 2, "peaks": 1, "bounds": 1,
-                               "excluded": 3}
+                               "analysis": 1, "excluded": 3}
     # the summary says how many and links them; the untrusted estimate left Table 1
     s = page.sections["summary"]["text"]
-    assert "6 warnings" in s
+    assert "7 warnings" in s
     assert ["T02", "0.5", "0 (+1 not trusted)", "-", "321.4"] in rows_of(
         page.sections["summary"], "test")
 

@@ -325,6 +325,12 @@ def test_key_results_and_warnings_from_stage_summaries():
     assert runmod.key_result("ingest", ingest) == "122 of 124 trials read, 2 failed"
     assert runmod.stage_warnings("ingest", ingest) == [
         "T01_01: plate 1: Fz offset removed", "2 trial(s) failed at ingest: not_found 2"]
+    diag = {"baseline": "linear", "warnings": ["[diagnose] joint_tests: T04 has no usable "
+                                                "represented trial in this session; "
+                                                "identified without it"],
+            "excluded_trials": [{"trial_id": "T02_01", "reason": "no samples"}]}
+    assert runmod.stage_warnings("diagnose", diag) == [
+        diag["warnings"][0], "diagnosis could not use T02_01: no samples"]
     screen = {"accepted": 97, "total": 124, "rejected": 27, "cannot_judge": 0,
               "reasons": {"tilted": 15, "limb_contact": 15}}
     assert runmod.stage_warnings("screen", screen) == [

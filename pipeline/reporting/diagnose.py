@@ -99,6 +99,7 @@ def format_verdict(summary: Mapping[str, Any], /) -> str:
     lines.append(f"  remaining gap {_f(v['remaining_gap'])} N = "
                  f"{_f(v['remaining_gap_to_noise'], '.1f')} x noise{to_floor}; stopped: "
                  f"{v['stopped_because']}")
+    lines += [f"  warning: {w}" for w in summary.get("warnings") or []]
     return "\n".join(lines)
 
 

@@ -525,10 +525,12 @@ class Warnings:
     peaks: list[dict[str, Any]]
     bounds: list[dict[str, Any]]
     excluded: list[dict[str, Any]]
+    analysis: list[dict[str, Any]]
 
     def counts(self) -> dict[str, int]:
         return {"ingest": len(self.ingest), "plate": len(self.plate), "peaks": len(self.peaks),
-                "bounds": len(self.bounds), "excluded": len(self.excluded)}
+                "bounds": len(self.bounds), "analysis": len(self.analysis),
+                "excluded": len(self.excluded)}
 
 
 _PLATE_WARNING = re.compile(r"^plate \d+\b")
@@ -554,11 +556,14 @@ def _warnings(fx: Facts) -> Warnings:
         elif r.get("verdict") in ("rejected", "cannot_judge"):
             excluded.append({"trial": r["trial"], "test": r["test"],
                              "stage": f"screen ({label(r['verdict'])})", "reason": r["reasons"]})
+    analysis = []
     for b, doc in fx.diagnose.items():
         for e in doc.get("excluded_trials") or []:
             excluded.append({"trial": e.get("trial_id"), "test": None,
                              "stage": f"diagnose ({b})", "reason": e.get("reason")})
-    return Warnings(ingest, plate, peaks, bounds, excluded)
+        analysis += [{"stage": f"diagnose ({b})", "warning": str(t)}
+                     for t in doc.get("warnings") or []]
+    return Warnings(ingest, plate, peaks, bounds, excluded, analysis)
 
 
 def _grouped(rows: list[dict[str, Any]], show: int = 8) -> list[dict[str, Any]]:
@@ -590,6 +595,7 @@ def _section_warnings(fx: Facts, w: Warnings) -> str:
                    "means.</p>" + table(w.peaks))
     out.append("<h3>Identified parameters: search bounds, identifiability, convergence</h3>"
                + table(w.bounds))
+    out.append("<h3>Analysis: data used otherwise than configured</h3>" + table(w.analysis))
     out.append(f"<h3>Trials left out ({len(w.excluded)})</h3>")
     by: dict[str, int] = {}
     for r in w.excluded:
@@ -618,7 +624,8 @@ def _session_date(fx: Facts) -> str:
 
 _WARNING_KINDS = {"ingest": "from ingest", "plate": "plate errors",
                   "peaks": "untrusted peak estimates",
-                  "bounds": "on identified parameters"}
+                  "bounds": "on identified parameters",
+                  "analysis": "from the diagnosis"}
 
 
 def _card_session(fx: Facts, w: Warnings) -> str:
