@@ -1181,8 +1181,9 @@ def _confidence(best: Mapping[str, Any], ranking: Sequence[Mapping[str, Any]],
         np.array([p["sse_after_N2"] for p in pt]),
         np.array([p["sse"] for p in cur_gap["per_trial"]]),
         np.array([p["floor_var_N4"] for p in pt]), np.array([p["scatter_var_N4"] for p in pt]),
-        [tr.height for tr in prob.heldout], n_ident=floor.n_ident, z=settings.z, min_shrink_pct=settings.min_shrink_pct,
-        resamples=settings.confidence_resamples, seed=settings.seed)
+        [tr.height for tr in prob.heldout], n_ident=floor.n_ident, z=settings.z,
+        min_shrink_pct=settings.min_shrink_pct, resamples=settings.confidence_resamples,
+        seed=settings.seed)
     return conf, CONFIDENCE_METHOD
 
 

@@ -968,18 +968,7 @@ def sample_batch(params: Mapping[str, Any], /, *, sample_times, body: str = "lin
         raise ModelError(f"sample_times must have shape (n,) or ({n_sets}, n), got "
                          f"{np.shape(sample_times)}", field="sample_times")
     n_sets = max(n_sets, st.shape[0])
-    par = np.empty((len(_FIELDS), n_sets))
-    par[:-1] = np.broadcast_to(par0, (par0.shape[0], n_sets))
-    if not hunt:
-        par[_HCS] = 0.0
-        par[_HCR] = 1.0
-    with np.errstate(divide="ignore"):
-        w_s = np.where(np.isfinite(par[_FC]) & sensor, 2 * np.pi * par[_FC], 0.0)
-        par[_HRK] = np.minimum(RK4_STEP_S, np.where(w_s > 0, 0.05 / np.maximum(w_s, 1e-300),
-                                                    np.inf))
-    if body == "linear":
-        par[_XBL] = math.inf
-        par[_VBL] = math.inf
+    par = _packed_rows(par0, n_sets, linear=body == "linear", hunt=hunt, sensor=sensor)
     _check(par, sensor=sensor)
     st = np.broadcast_to(st, (n_sets, st.shape[1]))
     K = st.shape[1]
@@ -1164,20 +1153,8 @@ class Sampler:
                                      two_body=bool(o.get("two_body", False)),
                                      sensor=bool(o.get("sensor", False)),
                                      caller="Sampler")
-        col = np.empty((len(_FIELDS), 1))
-        col[:-1, 0] = par0[:, 0]
-        sensor = bool(o.get("sensor", False))
-        if not hunt:
-            col[_HCS] = 0.0
-            col[_HCR] = 1.0
-        with np.errstate(divide="ignore"):
-            w_s = np.where(np.isfinite(col[_FC]) & sensor, 2 * np.pi * col[_FC], 0.0)
-            col[_HRK] = np.minimum(RK4_STEP_S, np.where(
-                w_s > 0, 0.05 / np.maximum(w_s, 1e-300), np.inf))
-        linear = o.get("body", "linear") == "linear"
-        if linear:
-            col[_XBL] = math.inf
-            col[_VBL] = math.inf
+        col = _packed_rows(par0[:, :1], 1, linear=o.get("body", "linear") == "linear",
+                           hunt=hunt, sensor=bool(o.get("sensor", False)))
         self._rows = [_FIELDS.index(k) for k in names]
         self._rows_of: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         t = self._times
@@ -1189,6 +1166,26 @@ class Sampler:
                       if self._have_meas else np.zeros((1, t.size)))
         self._names = names
         self._template = col
+
+
+def _packed_rows(par0: np.ndarray, n_sets: int, /, *, linear: bool, hunt: bool,
+                 sensor: bool) -> np.ndarray:
+    """This sampler's ``(len(_FIELDS), n_sets)`` rows from :func:`kernel.pack_params`'
+    ``par0`` (broadcast to ``n_sets``): the Hunt-Crossley rows neutral without that law,
+    the RK4 step below 0.05 / the sensor's pole, a linear body's break points infinite."""
+    par = np.empty((len(_FIELDS), n_sets))
+    par[:-1] = np.broadcast_to(par0, (par0.shape[0], n_sets))
+    if not hunt:
+        par[_HCS] = 0.0
+        par[_HCR] = 1.0
+    with np.errstate(divide="ignore"):
+        w_s = np.where(np.isfinite(par[_FC]) & sensor, 2 * np.pi * par[_FC], 0.0)
+        par[_HRK] = np.minimum(RK4_STEP_S, np.where(w_s > 0, 0.05 / np.maximum(w_s, 1e-300),
+                                                    np.inf))
+    if linear:
+        par[_XBL] = math.inf
+        par[_VBL] = math.inf
+    return par
 
 
 def _check(par: np.ndarray, *, sensor: bool) -> None:

@@ -422,11 +422,7 @@ class ModelSpec:
         ModelError
             If ``x`` has the wrong number of columns.
         """
-        x = np.atleast_2d(np.asarray(x, dtype=float))
-        coords = self.coordinates(ctx)
-        if x.shape[1] != len(coords):
-            raise ModelError(f"expected {len(coords)} coordinates per set, got {x.shape[1]}",
-                             field="x")
+        x, parts = self._split(x, ctx)
         n = x.shape[0]
         mass = x[:, 0] * ctx.dummy_mass
         omega = 2.0 * np.pi * x[:, 1]
@@ -435,18 +431,13 @@ class ModelSpec:
             "damping": 2.0 * x[:, 2] * mass * omega,
             "impact_velocity": np.broadcast_to(np.asarray(impact_velocity, float),
                                                (n,)).copy()}
-        col = 3
-        for e in self.effects:
-            eff = get(e)
-            ps = eff.parameters(ctx)
-            vals = {p.name: x[:, col + i] for i, p in enumerate(ps)}
-            col += len(ps)
+        for eff, vals in parts:
             params = eff.apply(params, vals, ctx)
         return params
 
-    def lag(self, x: np.ndarray, /, *, ctx: ModelContext) -> np.ndarray:
-        """The model's delay of the measured force (s, one per row of ``x``): the sum of
-        its effects' :meth:`Effect.lag`; the offset of a fit's nuisance time shift.
+    def _split(self, x: np.ndarray, ctx: ModelContext, /
+               ) -> tuple[np.ndarray, list[tuple[Effect, dict[str, np.ndarray]]]]:
+        """``x`` as a 2-D float array and, per effect in order, its columns by name.
 
         Raises
         ------
@@ -458,13 +449,27 @@ class ModelSpec:
         if x.shape[1] != len(coords):
             raise ModelError(f"expected {len(coords)} coordinates per set, got {x.shape[1]}",
                              field="x")
-        out = np.zeros(x.shape[0])
-        col = 3
+        parts, col = [], 3
         for e in self.effects:
             eff = get(e)
             ps = eff.parameters(ctx)
-            out = out + eff.lag({p.name: x[:, col + i] for i, p in enumerate(ps)}, ctx)
+            parts.append((eff, {p.name: x[:, col + i] for i, p in enumerate(ps)}))
             col += len(ps)
+        return x, parts
+
+    def lag(self, x: np.ndarray, /, *, ctx: ModelContext) -> np.ndarray:
+        """The model's delay of the measured force (s, one per row of ``x``): the sum of
+        its effects' :meth:`Effect.lag`; the offset of a fit's nuisance time shift.
+
+        Raises
+        ------
+        ModelError
+            If ``x`` has the wrong number of columns.
+        """
+        x, parts = self._split(x, ctx)
+        out = np.zeros(x.shape[0])
+        for eff, vals in parts:
+            out = out + eff.lag(vals, ctx)
         return out
 
 
