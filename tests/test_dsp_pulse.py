@@ -13,7 +13,7 @@ from scipy import signal as sps
 
 from pipeline.dsp.onset import find_onset
 from pipeline.dsp.phases import impact_phases
-from pipeline.dsp.pulse import fit_pulse, kv_pulse, plate_filter, pulse_model
+from pipeline.dsp.pulse import fit_pulse, kv_pulse, plate_filter, pulse_model, sampled_pulse
 
 from trial_factory import make_trial
 
@@ -49,6 +49,23 @@ def test_plate_filter_matches_lsim():
     # lsim interpolates the input linearly, the bilinear transform is 2nd order: both
     # converge; at h = 1e-5 (w h = 0.02) they agree to ~1e-3 of the peak
     assert_allclose(y, y_ref, atol=2e-3 * np.max(np.abs(y_ref)))
+
+
+def test_sampled_pulse_is_pulse_model_at_the_samples():
+    """The compiled residual model (what the fit evaluates) against the numpy one, over
+    the fit's bounds: before contact (0), across separation, and past the fine grid."""
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        kw = dict(t0=rng.uniform(0.1, 0.101), amplitude=rng.uniform(10.0, 9000.0),
+                  freq_hz=rng.uniform(10.0, 400.0), zeta=rng.uniform(0.0, 0.95),
+                  plate_hz=rng.uniform(185.0, 3700.0), plate_zeta=rng.uniform(0.0, 0.2))
+        h = float(rng.choice([1e-5, 2.5e-6, 1.25e-5]))
+        t = np.arange(0.095, 0.14, 1e-3) + rng.uniform(0.0, 1e-3)
+        ref = pulse_model(t, h=h, **kw)[0]
+        # same arithmetic in another order: agreement to rounding (1e-10 of the peak)
+        assert_allclose(sampled_pulse(t, h=h, **kw), ref, rtol=0,
+                        atol=1e-10 * np.max(np.abs(ref)))
+        assert np.all(sampled_pulse(t, h=h, **kw)[t < kw["t0"]] == 0.0)
 
 
 def test_pulse_fit_recovers_its_own_model_exactly():

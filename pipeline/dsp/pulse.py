@@ -27,7 +27,10 @@ from __future__ import annotations
 
 from typing import Any
 
+import math
+
 import numpy as np
+from numba import njit
 from scipy import optimize, signal as sps
 
 from .onset import foot_span
@@ -75,12 +78,18 @@ def plate_filter(force: np.ndarray, /, *, dt: float, freq_hz: float, zeta: float
     ``H(s) = (2 zeta w s + w^2) / (s^2 + 2 zeta w s + w^2)`` discretised with the bilinear
     (Tustin) transform at step ``dt`` (s); the plate starts at rest.
     """
+    b, a = _tustin(dt, freq_hz, zeta)
+    return sps.lfilter(b, a, force)
+
+
+def _tustin(dt: float, freq_hz: float, zeta: float) -> tuple[list[float], list[float]]:
+    """Numerator and denominator of :func:`plate_filter`'s discrete filter (``a[0]`` first)."""
     w = 2 * np.pi * freq_hz
     b1, b0, a1, a0 = 2 * zeta * w, w ** 2, 2 * zeta * w, w ** 2
     K = 2.0 / dt  # s -> K (1 - 1/z) / (1 + 1/z)
     b = [b1 * K + b0, 2 * b0, b0 - b1 * K]
     a = [K * K + a1 * K + a0, 2 * a0 - 2 * K * K, K * K - a1 * K + a0]
-    return sps.lfilter(b, a, force)
+    return b, a
 
 
 def pulse_model(t: np.ndarray, /, *, t0: float, amplitude: float, freq_hz: float,
@@ -98,6 +107,61 @@ def pulse_model(t: np.ndarray, /, *, t0: float, amplitude: float, freq_hz: float
                       freq_hz=plate_hz, zeta=plate_zeta)
     out = np.interp(t - t0, tf, fp, left=0.0, right=fp[-1])
     return out, tf + t0, fp
+
+
+@njit(cache=True)
+def _sampled(x: np.ndarray, t0: float, amplitude: float, w: float, zeta: float,
+             b: np.ndarray, a: np.ndarray, h: float) -> np.ndarray:  # pragma: no cover (jit)
+    """:func:`pulse_model`'s first output, compiled (the fit's residual runs it ~100 times).
+
+    The same computation in one pass: the Kelvin-Voigt pulse on the grid ``j h`` (zero from
+    its first non-positive force after contact on), the Tustin filter ``b, a`` in the
+    transposed direct form of ``scipy.signal.lfilter``, and linear interpolation at the
+    increasing instants ``x`` (s), 0 before contact, the last grid value after it.
+    """
+    span = max(x[-1] - t0, 10 * h)
+    n = int(math.ceil((span + 2 * h) / h))
+    wd = w * math.sqrt(max(1.0 - zeta * zeta, 1e-12))
+    b0, b1, b2 = b[0] / a[0], b[1] / a[0], b[2] / a[0]
+    a1, a2 = a[1] / a[0], a[2] / a[0]
+    fp = np.empty(n)
+    z0 = z1 = 0.0
+    off = False
+    for j in range(n):
+        tp = j * h
+        f = 0.0
+        if not off:
+            s_, c_ = math.sin(wd * tp), math.cos(wd * tp)
+            f = amplitude * math.exp(-zeta * w * tp) * ((w / wd) * s_ + 2 * zeta * (
+                c_ - (zeta * w / wd) * s_))
+            if tp > 0.0 and f <= 0.0:
+                off, f = True, 0.0
+        y = b0 * f + z0
+        z0 = b1 * f - a1 * y + z1
+        z1 = b2 * f - a2 * y
+        fp[j] = y
+    out = np.empty(x.size)
+    for k in range(x.size):
+        u = x[k] - t0
+        if u < 0.0:
+            out[k] = 0.0
+            continue
+        j = int(u / h)
+        if j >= n - 1:
+            out[k] = fp[n - 1]
+            continue
+        out[k] = fp[j] + (fp[j + 1] - fp[j]) * ((u - j * h) / h)
+    return out
+
+
+def sampled_pulse(t: np.ndarray, /, *, t0: float, amplitude: float, freq_hz: float,
+                  zeta: float, plate_hz: float, plate_zeta: float, h: float = 1e-5
+                  ) -> np.ndarray:
+    """:func:`pulse_model` at the increasing instants ``t`` (s) only, compiled; N."""
+    b, a = _tustin(h, plate_hz, plate_zeta)
+    return _sampled(np.ascontiguousarray(t, dtype=float), float(t0), float(amplitude),
+                    2 * np.pi * float(freq_hz), float(zeta), np.asarray(b), np.asarray(a),
+                    float(h))
 
 
 def fit_pulse(time: np.ndarray, force: np.ndarray, /, *, phases: Phases, level: float,
@@ -164,7 +228,7 @@ def fit_pulse(time: np.ndarray, force: np.ndarray, /, *, phases: Phases, level: 
         return d
 
     def model(x: np.ndarray) -> np.ndarray:
-        return pulse_model(tt, h=h, **unpack(x))[0]
+        return sampled_pulse(tt, h=h, **unpack(x))
 
     # the plate may be stiffer than its datasheet says (or absent: a load cell under a
     # headform): where the samples can show it (a quarter of the rate), its frequency may
