@@ -19,7 +19,7 @@ help:
 	@echo "make test   - set up and run the tests"
 	@echo "make bench  - run the benchmarks, print JSON"
 	@echo "make calibrate-sample - choose the sample session's in-situ plate against paper Table 1 (~6 min)"
-	@echo "make check-diagnosis - proof of pipeline diagnose: limits vs oracle, null grid (~37 min; rewrites docs/diagnose.md tables)"
+	@echo "make check-diagnosis - proof of pipeline diagnose: limits vs oracle, null grid (~42 min; rewrites docs/diagnose.md tables)"
 	@echo "make bias-study - peak-estimator bias over the models' pulse shapes (docs/screening.md table, ~1 min)"
 	@echo "make fuzz   - malformed-input corpus (2000 damaged C3Ds + broken sessions) through pipeline ingest; JSON summary"
 	@echo "make run SESSION=path OUT=path [CONFIG=file] - any session; make stage-<name> - one stage"
@@ -62,7 +62,8 @@ bias-study: $(STAMP)
 	@PIPELINE_PROGRESS=0 $(BIN)/python -m pipeline.workflows.bias_study
 
 # Proof of `pipeline diagnose` (issue 16): every effect x strengths 0.1-1 x 3 seeds with the
-# oracle, a 30-session null grid, pairs, unregistered effects; prints the tables and
+# oracle (and, where the oracle detects every session at 0.2, 0.1 and 0.05: --bracket),
+# a 30-session null grid, pairs, unregistered effects; prints the tables and
 # rewrites the marked block of docs/diagnose.md (one line per case on stderr).
 check-diagnosis: $(STAMP)
 	PIPELINE_PROGRESS=0 $(BIN)/pipeline diagnose-check --strengths 0.2,0.35,0.5,0.7,1 --seeds 3 --pair-seeds 3 \

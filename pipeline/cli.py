@@ -714,6 +714,9 @@ def diagnose_check_cmd(
             help="Also the generator's effects outside the registry."),
         oracle: bool = typer.Option(True, "--oracle/--no-oracle",
                                     help="Compute the oracle's likelihood-ratio statistics."),
+        bracket: Optional[int] = typer.Option(
+            None, "--bracket", help="Halvings of the smallest strength for the effects "
+                                    "whose oracle detects every session there (2; 0: none)."),
         quick: bool = typer.Option(False, "--quick",
                                    help="Smoke run: 2 strengths, 1 seed, 3 null sessions, "
                                         "small searches (not the proof)."),
@@ -758,12 +761,14 @@ def diagnose_check_cmd(
                       q.get("pair_seeds"),
                       unregistered=None if unregistered else (),
                       unregistered_seeds=q.get("unregistered_seeds"), oracle=oracle,
+                      bracket=bracket if bracket is not None else
+                      q.get("bracket", dc.DEFAULT_BRACKET),
                       config=cfg, repetitions=reps, jobs=jobs, scheduler=scheduler,
                       live=True)
     if docs is not None:
         given = [("--quick", quick), ("--strengths", strengths), ("--seeds", seeds),
                  ("--effects", effects), ("--pair-seeds", pair_seeds),
-                 ("--null-grid", null_grid),
+                 ("--null-grid", null_grid), ("--bracket", bracket),
                  ("--repetitions", repetitions), ("--no-pairs", not pairs),
                  ("--no-null", not null), ("--no-unregistered", not unregistered),
                  ("--no-oracle", not oracle), ("--jobs", jobs if jobs != 1 else None),

@@ -283,6 +283,54 @@ def test_summarize_limits_null_grid_pairs_and_unregistered():
     assert out["errors"][0]["error"] == "ArchiveError: no trial"
 
 
+def _fake_run_one(args):
+    """A case's record without a session: the diagnosis names two_body from 0.5 on, the
+    oracle's t is 40 x strength (null sessions: t ~ N(0, 1), seeded by the case)."""
+    case = args[0]
+    if case.kind == "null":
+        t = float(np.random.default_rng(case.seed).normal())
+        return _case("null", (), "grid", case.seed, [],
+                     t={"two_body": {"status": "fitted", "t": t}})
+    s = float(case.strength)
+    return _case("single", case.effects, case.strength, case.seed,
+                 ["two_body"] if s >= 0.5 else [],
+                 t={"two_body": {"status": "fitted", "t": 40.0 * s}})
+
+
+def test_bracket_cases_halve_the_smallest_strength_where_the_oracle_is_below():
+    limits = dc.summarize(fake_results(), effects=["two_body"])["limits"]
+    assert limits["two_body"]["oracle"]["status"] == "below"
+    extra = dc.bracket_cases(limits, seeds=2)
+    assert [(c.kind, c.effects, c.strength) for c in extra] == [
+        ("single", ("two_body",), "0.05")] * 2
+    assert [c.seed for c in extra] == [dc._seed("two_body", "0.05", i) for i in range(2)]
+    # an oracle limit inside the sweep, or none, adds nothing
+    inside = {"two_body": {**limits["two_body"], "oracle": {
+        **limits["two_body"]["diagnosis"]}}, "x": {"oracle": None}}
+    assert dc.bracket_cases(inside, seeds=2) == []
+
+
+def test_check_extends_the_sweep_down_until_the_oracle_limit_is_inside(monkeypatch):
+    monkeypatch.setattr(dc, "_run_one", _fake_run_one)
+    kw = dict(strengths=(0.1, 1.0), seeds=3, effects=["two_body"], pairs=(), null_grid=30,
+              unregistered=())
+    out = dc.check(bracket=4, **kw)
+    # the oracle (critical t ~ 1.7) detects 0.1 and 0.05 (t 4, 2), not 0.025 (t 1): two
+    # rounds below the sweep, then its limit lies inside and the third adds nothing
+    assert out["settings"]["bracketed"] == {"two_body": ["0.05", "0.025"]}
+    assert out["n_sessions"] == 30 + 6 + 6
+    L = out["limits"]["two_body"]
+    assert list(L["by_strength"]) == ["0.025", "0.05", "0.1", "1"]
+    assert L["oracle"]["status"] == "fitted" and 0.025 < L["oracle"]["s90"] < 0.05
+    assert L["by_strength"]["0.025"] == {"n": 3, "named_first": 0, "oracle": 0}
+    assert set(out["accuracy"]) == {"0.1", "1", "0.05", "0.025"}
+    assert out["settings"]["strengths"] == ["0.1", "1"]
+    # bracket 0 (and no oracle) is the plain sweep
+    plain = dc.check(bracket=0, **kw)
+    assert plain["n_sessions"] == 30 + 6 and plain["settings"]["bracketed"] == {}
+    assert dc.check(bracket=4, oracle=False, **kw)["n_sessions"] == 36
+
+
 def test_a_refused_case_is_recorded_not_dropped(monkeypatch, capsys):
     def refuse(case, **kw):
         raise ConfigError("no trial accepted", field="screen")

@@ -63,6 +63,9 @@ DEFAULT_STRENGTHS = ("weak", "clear")
 DEFAULT_SWEEP = (0.1, 0.2, 0.35, 0.5, 0.7, 1.0)
 """Strengths of the detection-limit sweep (the generator's scale: 1 = clear preset)."""
 DEFAULT_SEEDS = 3
+DEFAULT_BRACKET = 2
+"""Halvings below the sweep for effects whose oracle limit lies below it
+(:func:`bracket_cases`): 0.2 -> 0.1 -> 0.05 with the default sweep."""
 DEFAULT_NULL_GRID = 30
 """Null sessions of the grid (the issue's goal: no effect named in at least 30)."""
 NULL_GRID_SEED = 16
@@ -74,7 +77,7 @@ DEFAULT_REPETITIONS = (8, 4)
 sample session's 50/8 to keep the whole matrix in minutes."""
 ALPHA = 0.05
 """False-alarm rate of the oracle on the null grid (its critical value's quantile)."""
-QUICK = {"strengths": (0.35, 1.0), "seeds": 1, "null_grid": 3, "pair_seeds": 1,
+QUICK = {"strengths": (0.35, 1.0), "seeds": 1, "null_grid": 3, "pair_seeds": 1, "bracket": 0,
          "unregistered_seeds": 1, "repetitions": (6, 3),
          "diagnose": {"popsize": 8, "maxiter": 30, "refine_maxiter": 200, "max_effects": 2,
                       "restarts": 1}}
@@ -170,13 +173,7 @@ def cases(*, strengths: Sequence[Any] = DEFAULT_STRENGTHS, seeds: int = DEFAULT_
         if n in known:
             raise ConfigError(f"{n!r} is a registered effect, not an unregistered one",
                               field="unregistered")
-    out = []
-    for name in names:
-        for s in strengths:
-            lab = _strength_label(s)
-            for i in range(seeds):
-                out.append(Case("single", (name,), lab, _seed(name, lab, i),
-                                "rigid" if name == "plate_dynamics" else "linear"))
+    out = [c for name in names for c in _sweep_cases(name, strengths, seeds)]
     if null and null_grid > 0:
         for i, point in enumerate(diagnose_stats.null_design(null_grid, seed=grid_seed)):
             out.append(Case("null", (), "grid", _seed(NONE, f"grid{grid_seed}", i), "linear",
@@ -194,6 +191,37 @@ def cases(*, strengths: Sequence[Any] = DEFAULT_STRENGTHS, seeds: int = DEFAULT_
     for n in unregistered:
         for i in range(seeds if unregistered_seeds is None else unregistered_seeds):
             out.append(Case("unregistered", (n,), "clear", _seed(n, "clear", i), "linear"))
+    return out
+
+
+def _sweep_cases(name: str, strengths: Iterable[Any], seeds: int, /) -> list[Case]:
+    """The sweep sessions of effect ``name`` at ``strengths`` x ``seeds``."""
+    out = []
+    for s in strengths:
+        lab = _strength_label(s)
+        for i in range(seeds):
+            out.append(Case("single", (name,), lab, _seed(name, lab, i),
+                            "rigid" if name == "plate_dynamics" else "linear"))
+    return out
+
+
+def bracket_cases(limits: Mapping[str, Mapping[str, Any]], /, *, seeds: int) -> list[Case]:
+    """Sweep sessions at half the smallest strength swept so far, for every effect whose
+    oracle limit lies below its sweep (every session detected, or the fit below it).
+
+    A ratio of detection limits needs the oracle's limit inside the sweep: where the
+    oracle already detects every session at the smallest strength, the diagnosis' limit
+    can only be compared with "<= that strength". Halving extends the sweep downward, the
+    same ``seeds`` at the new strength (their seeds follow from effect and strength, as
+    for the main sweep).
+    """
+    out = []
+    for name, lim in limits.items():
+        orc = lim.get("oracle")
+        if not orc or not orc.get("strengths"):
+            continue
+        if orc.get("status") == "below" or _extrapolated(orc) == "below":
+            out += _sweep_cases(name, [min(orc["strengths"]) / 2], seeds)
     return out
 
 
@@ -506,7 +534,7 @@ def summarize(results: Sequence[Mapping[str, Any]], /, *, effects: Sequence[str]
                 k = _miss_reason(r)
                 misses[k] = misses.get(k, 0) + 1
         by_s: dict[str, dict[str, int]] = {}
-        for r, si, t in zip(rs, s, ts):
+        for r, si, t in sorted(zip(rs, s, ts), key=lambda v: v[1]):
             b = by_s.setdefault(f"{si:g}", {"n": 0, "named_first": 0, "oracle": 0})
             b["n"] += 1
             b["named_first"] += int(r["first"] == e)
@@ -572,6 +600,7 @@ def check(*, strengths: Sequence[Any] = DEFAULT_SWEEP, seeds: int = DEFAULT_SEED
           null_grid: int = DEFAULT_NULL_GRID, grid_seed: int = NULL_GRID_SEED,
           pair_seeds: int | None = None, unregistered: Sequence[str] | None = None,
           unregistered_seeds: int | None = None, oracle: bool = True,
+          bracket: int = DEFAULT_BRACKET,
           config: cfgmod.Config | None = None, repetitions: Any = DEFAULT_REPETITIONS,
           jobs: int = 1, scheduler: Any = None, work: str | Path | None = None,
           live: bool = False,
@@ -591,6 +620,10 @@ def check(*, strengths: Sequence[Any] = DEFAULT_SWEEP, seeds: int = DEFAULT_SEED
         :func:`unregistered_effects`).
     oracle : bool, keyword-only
         Compute the oracle's statistics (sweep and null sessions).
+    bracket : int, keyword-only
+        With the oracle: up to this many further rounds after the matrix, each adding
+        the sweep sessions of :func:`bracket_cases` (half the smallest strength, for the
+        effects whose oracle limit still lies below the sweep).
     jobs : keyword-only
         Worker processes (each case is independent).
     scheduler : keyword-only
@@ -621,6 +654,8 @@ def check(*, strengths: Sequence[Any] = DEFAULT_SWEEP, seeds: int = DEFAULT_SEED
         # the cases run in parallel: one process per diagnosis is enough (and dask's
         # worker processes may not start a pool of their own)
         cfg = dataclasses.replace(cfg, diagnose=dataclasses.replace(cfg.diagnose, jobs=1))
+    labels = list(effects) if effects is not None else list(fx.BUILTIN)
+    bracketed: dict[str, list[str]] = {}
     t0 = time.perf_counter()
     tmp = None
     if work is None:
@@ -632,6 +667,19 @@ def check(*, strengths: Sequence[Any] = DEFAULT_SWEEP, seeds: int = DEFAULT_SEED
         with parallel.mapper(scheduler, jobs=jobs) as m:
             ran_on = m.name
             results = m.map(_run_one, args, label="diagnose-check")
+            for _ in range(int(bracket) if oracle else 0):
+                extra = bracket_cases(summarize(results, effects=labels)["limits"],
+                                      seeds=seeds)
+                if not extra:
+                    break
+                for c in extra:
+                    bracketed.setdefault(c.effects[0], [])
+                    if c.strength not in bracketed[c.effects[0]]:
+                        bracketed[c.effects[0]].append(c.strength)
+                n0, cs = len(cs), cs + extra
+                args = [(c, str(work), cfg, repetitions, oracle, n0 + i, len(cs), live)
+                        for i, c in enumerate(extra)]
+                results += m.map(_run_one, args, label="diagnose-check (below the sweep)")
         if progress:
             for r in results:
                 progress(r)
@@ -639,10 +687,10 @@ def check(*, strengths: Sequence[Any] = DEFAULT_SWEEP, seeds: int = DEFAULT_SEED
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
     wall = time.perf_counter() - t0
-    labels = list(effects) if effects is not None else list(fx.BUILTIN)
     ok = [r for r in results if not r.get("error")]
     singles = [r for r in ok if r["kind"] == "single"]
-    strs = list(dict.fromkeys(_strength_label(s) for s in strengths))
+    strs = list(dict.fromkeys([_strength_label(s) for s in strengths]
+                              + [b for v in bracketed.values() for b in v]))
     out = {
         "date": _dt.date.today().isoformat(),
         "cases": results,
@@ -657,7 +705,9 @@ def check(*, strengths: Sequence[Any] = DEFAULT_SWEEP, seeds: int = DEFAULT_SEED
         "null": {"n": sum(r["kind"] == "null" for r in ok),
                  "false_effects": sum(len(r["false_effects"]) for r in ok
                                       if r["kind"] == "null")},
-        "settings": {"strengths": strs, "seeds": seeds, "null_grid": null_grid,
+        "settings": {"strengths": list(dict.fromkeys(_strength_label(s) for s in strengths)),
+                     "seeds": seeds, "null_grid": null_grid,
+                     "bracket": int(bracket) if oracle else 0, "bracketed": bracketed,
                      "grid_seed": grid_seed, "pair_seeds": pair_seeds,
                      "unregistered": unreg, "oracle": oracle,
                      "oracle_restarts": diagnose_oracle.ORACLE_RESTARTS,

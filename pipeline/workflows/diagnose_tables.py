@@ -27,6 +27,17 @@ def _num(x: Any, fmt: str = ".2f") -> str:
     return "-" if x is None else format(x, fmt)
 
 
+def _bracketed(settings: Mapping[str, Any], /) -> str:
+    """The sentence naming the strengths added below the sweep (empty if none)."""
+    b = settings.get("bracketed") or {}
+    if not b:
+        return ""
+    return (" Below the sweep, where the oracle detected every session at the smallest "
+            "strength (so that both limits can be measured), also: " + "; ".join(
+                f"{e} {', '.join(v)}" for e, v in b.items()) + f" (x {settings.get('seeds')} "
+            "seeds).")
+
+
 def markdown(result: Mapping[str, Any], /, *, command: str) -> str:
     """The block's Markdown: the run's facts, detection limits against the oracle, the null
     grid, calibration, pairs and unregistered effects (from a :func:`pipeline.workflows.
@@ -36,7 +47,8 @@ def markdown(result: Mapping[str, Any], /, *, command: str) -> str:
            f"{result.get('n_sessions', 0)} sessions, {result.get('wall_seconds', 0):.0f} s "
            f"wall ({result.get('case_seconds', 0):.0f} s of cases, scheduler "
            f"{st.get('scheduler', '?')}). Strengths {', '.join(st.get('strengths', []))} x "
-           f"{st.get('seeds', '?')} seeds; repetitions {st.get('repetitions')}.", ""]
+           f"{st.get('seeds', '?')} seeds; repetitions {st.get('repetitions')}."
+           + _bracketed(st), ""]
     on = result.get("oracle_null", {})
     out += ["**Detection limits** (strength on the generator's scale, 1 = clear preset, at "
             "which the effect is named first / detected in 90 % of sessions; logistic fit "
