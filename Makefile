@@ -61,7 +61,7 @@ calibrate-sample: $(STAMP)
 bias-study: $(STAMP)
 	@PIPELINE_PROGRESS=0 $(BIN)/python -m pipeline.workflows.bias_study
 
-# Proof of `pipeline diagnose` (issue 16): every effect x strengths 0.1-1 x 3 seeds with the
+# Proof of `pipeline diagnose` (issue 16): every effect x strengths 0.2-1 x 3 seeds with the
 # oracle (and, where the oracle detects every session at 0.2, 0.1 and 0.05: --bracket),
 # a 30-session null grid, pairs, unregistered effects; prints the tables and
 # rewrites the marked block of docs/diagnose.md (one line per case on stderr).
