@@ -387,3 +387,42 @@ def test_schema_documents_the_new_verdict_keys_and_the_text_shows_them():
     assert "warning" not in text
     joint = "[diagnose] joint_tests: T04 has no usable represented trial in this session"
     assert format_verdict({**doc, "warnings": [joint]}).endswith(f"\n  warning: {joint}")
+    # a selected effect's fitted parameters follow its verdict line
+    fitted = {**doc, "rounds": [{"selected": "two_body", "ranking": [
+        {"effect": "two_body", "effect_params": {"neck_freq_hz": 41.25, "neck_zeta": 0.3}}]}]}
+    assert "\n       fitted: neck_freq_hz 41.25, neck_zeta 0.3\n" in format_verdict(fitted)
+
+
+def _round(selected, effect, values, bounds, limits=None):
+    entry = {"effect": effect, "effect_params": values, "bounds": bounds}
+    if limits is not None:
+        entry["limits"] = limits
+    return {"selected": selected, "ranking": [entry]}
+
+
+def test_bound_warnings_name_a_selected_effect_fitted_at_a_search_bound():
+    b = {"plate_zeta": [0.002, 0.15], "plate_freq_ratio": [0.6, 1.3]}
+    at = _round("plate_parameters", "plate_parameters",
+                {"plate_zeta": 0.14999, "plate_freq_ratio": 0.6002}, b)
+    w = dg.bound_warnings([at])
+    assert w == [
+        "plate_parameters: plate_zeta = 0.15 is at the upper bound 0.15 of its search range "
+        "[0.002, 0.15]: the best value may lie beyond it, so the shrink of plate_parameters "
+        "may be understated and 0.15 is not an estimate of plate_zeta",
+        "plate_parameters: plate_freq_ratio = 0.6002 is at the lower bound 0.6 of its "
+        "search range [0.6, 1.3]: the best value may lie beyond it, so the shrink of "
+        "plate_parameters may be understated and 0.6002 is not an estimate of "
+        "plate_freq_ratio"]
+    # inside the range (beyond 0.5 % of it from either end): nothing
+    inside = _round("plate_parameters", "plate_parameters",
+                    {"plate_zeta": 0.149, "plate_freq_ratio": 0.61}, b)
+    assert dg.bound_warnings([inside]) == []
+    # a limit of the quantity itself (a pure Hunt-Crossley blend of 1) is a value
+    hc = _round("tensionless_contact", "tensionless_contact", {"hc_blend": 1.0},
+                {"hc_blend": [0.0, 1.0]}, {"hc_blend": [True, True]})
+    assert dg.bound_warnings([hc]) == []
+    # only selected effects: a round that selected nothing, or another effect, is quiet
+    assert dg.bound_warnings([_round(None, "plate_parameters", at["ranking"][0]
+                                     ["effect_params"], b)]) == []
+    assert dg.bound_warnings([_round("two_body", "plate_parameters", at["ranking"][0]
+                                     ["effect_params"], b)]) == []

@@ -83,6 +83,17 @@ def test_sensor_and_contact_parameters():
     assert np.isinf(p["sensor_cutoff_hz"][1])
     assert fx.get("sensor_bandwidth").derived({"sensor_period_ms": 4.0}, CTX) == {
         "sensor_cutoff_hz": 250.0}
+    # the in-situ plate in session.toml's units: the ratios times the datasheet's
+    insitu = fx.get("plate_parameters").derived(
+        {"plate_freq_ratio": 0.9, "plate_zeta": 0.05, "plate_mass_ratio": 1.15}, CTX)
+    assert_allclose([insitu["plate_natural_frequency_hz"], insitu["plate_top_mass_kg"]],
+                    [333.0, 17.25], rtol=1e-12)
+    # which bounds are the quantity's own limits (a fit there is a value, not a clip)
+    lim = {p.name: p.limits for e in ("tensionless_contact", "two_body", "sensor_bandwidth",
+                                      "plate_parameters") for p in fx.get(e).parameters(CTX)}
+    assert lim["hc_blend"] == (True, True) and lim["torso_mass_frac"] == (False, True)
+    assert lim["sensor_period_ms"] == (True, False) and lim["neck_zeta"] == (False, False)
+    assert lim["plate_zeta"] == lim["plate_freq_ratio"] == (False, False)
     hc = fx.ModelSpec.baseline("linear").plus("tensionless_contact")
     assert [c.name for c in hc.coordinates(CTX)[3:]] == ["hc_blend", "hc_delta_ref_frac"]
     q = hc.kernel_params(np.array([[0.6, 70.0, 0.25, 0.4, 0.5]]), ctx=CTX, impact_velocity=V0)

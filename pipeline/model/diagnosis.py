@@ -804,6 +804,7 @@ def _compare(prob: Problem, current: Fit, cur_preds: list[np.ndarray],
         "basis": meas["basis"] if meas else GAP_BASIS,
         **({"measurement": meas} if meas else {}),
         "bounds": {p.name: [p.lo, p.hi] for p in own_p},
+        "limits": {p.name: list(p.limits) for p in own_p},
         "gap_before": cur_gap["rms_N"], "gap_after": g["rms_N"], "shrink_pct": shrink_pct,
         "sse_reduction_N2": drop, "noise_threshold_N2": thr,
         "beyond_noise": bool(drop > thr), "floor_threshold_N2": thr_floor,
@@ -1372,6 +1373,46 @@ def named(verdict: Mapping[str, Any], /) -> list[str]:
             for e in verdict.get("effects") or []]
 
 
+#: A named effect's parameter this close to a search bound (fraction of the range) is
+#: reported at it (identify's rule for its continuous coordinates).
+AT_BOUND_FRAC = 0.005
+
+
+def bound_warnings(rounds: Sequence[Mapping[str, Any]], /) -> list[str]:
+    """One message per parameter of a selected effect fitted at a search bound.
+
+    Such a value may lie beyond the bound: the effect's shrink may then be understated,
+    and the fitted value is not an estimate of the quantity (e.g. a plate's in-situ
+    damping to type into session.toml). Bounds that are limits of the quantity itself
+    (``limits`` of the ranking entry, :class:`pipeline.model.effects.EffectParam`) are
+    not reported.
+
+    Parameters
+    ----------
+    rounds : sequence of mappings
+        The diagnosis' ``rounds`` (``selected``, ``ranking`` entries with ``bounds``,
+        ``limits`` and ``effect_params``).
+    """
+    out = []
+    for r in rounds:
+        sel = r.get("selected")
+        entry = next((e for e in r.get("ranking") or [] if e.get("effect") == sel), None)
+        if not sel or entry is None:
+            continue
+        values, limits = entry.get("effect_params") or {}, entry.get("limits") or {}
+        for name, (lo, hi) in (entry.get("bounds") or {}).items():
+            v, tol = values.get(name), AT_BOUND_FRAC * (hi - lo)
+            hard = limits.get(name, (False, False))
+            side = ("lower", lo) if v is not None and v <= lo + tol and not hard[0] else (
+                ("upper", hi) if v is not None and v >= hi - tol and not hard[1] else None)
+            if side:
+                out.append(f"{sel}: {name} = {v:.4g} is at the {side[0]} bound {side[1]:g} "
+                           f"of its search range [{lo:g}, {hi:g}]: the best value may lie "
+                           f"beyond it, so the shrink of {sel} may be understated and "
+                           f"{v:.4g} is not an estimate of {name}")
+    return out
+
+
 def unexplained_gap(prob: Problem, model: Fit, preds: Sequence[np.ndarray],
                     floor: res.GapFloor, effects: Sequence[str], /, *,
                     settings: Settings) -> dict[str, Any] | None:
@@ -1497,4 +1538,5 @@ def _where(located: Mapping[str, Any]) -> dict[str, Any]:
 __all__ = ["TrialData", "Settings", "settings", "SHIFT_STEP_S", "Simulator", "relative_scales", "Fit", "fit",
            "gap_measures", "locate", "Problem", "rank", "selected", "diagnose",
            "model_bands", "eval_masks", "sample_keys", "sample_offsets", "heldout_floor", "selection_confidence",
-           "kinematic_confidence", "unexplained_gap", "named", "CONFIDENCE_METHOD"]
+           "kinematic_confidence", "unexplained_gap", "named", "bound_warnings",
+           "CONFIDENCE_METHOD"]

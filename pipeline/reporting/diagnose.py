@@ -27,6 +27,14 @@ def _f(v: Any, fmt: str = ".3g") -> str:
         else format(v, fmt)
 
 
+def _fitted(summary: Mapping[str, Any], effect: str, round_: int, /) -> str:
+    """The effect's fitted parameters (and derived quantities) in round ``round_``."""
+    rounds = summary.get("rounds") or []
+    r = rounds[round_ - 1] if 0 < round_ <= len(rounds) else {}
+    entry = next((e for e in r.get("ranking") or [] if e.get("effect") == effect), {})
+    return ", ".join(f"{k} {_f(v, '.4g')}" for k, v in (entry.get("effect_params") or {}).items())
+
+
 def format_verdict(summary: Mapping[str, Any], /) -> str:
     """A short human-readable table of the diagnosis (what ``make run`` prints).
 
@@ -76,6 +84,9 @@ def format_verdict(summary: Mapping[str, Any], /) -> str:
                          f"({_f(s['gap_to_noise'], '.1f')} x noise)"
                          + ("" if conf is None else f", confidence {_f(conf, '.2f')}")
                          + ("" if basis == "held_out_gap" else f", by {basis}"))
+            fitted = _fitted(summary, s["effect"], i)
+            if fitted:
+                lines.append(f"       fitted: {fitted}")
     else:
         lines.append("  verdict: no named effect explains the gap "
                      f"(it lies mostly in {v['where']['phase']}, {v['where']['band']} band)")

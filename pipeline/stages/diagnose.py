@@ -373,7 +373,7 @@ def run(archive_path: str | Path, /, *, config: DiagnoseConfig | None = None,
     pub = _public(result)
     pub["excluded_trials"] = excluded
     pub["n_accepted"] = len(prob.trials) + len(excluded)
-    pub["warnings"] = warnings
+    pub["warnings"] = warnings + dg.bound_warnings(result["rounds"])
     doc = json.loads(arc.dumps(pub))
     with arc.update(archive_path) as f:
         g = arc.replace_group(f.require_group(STAGE), baseline)

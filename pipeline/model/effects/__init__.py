@@ -136,6 +136,11 @@ class EffectParam:
         start of the refit, so the augmented fit starts where the previous model ended.
     unit : str
     doc : str
+    limits : (bool, bool)
+        Whether ``lo`` / ``hi`` is a limit of the quantity itself (a damping share of 0 or
+        1, a torso no heavier than the dummy, an interval the markers measured), not only
+        of the search: a fit at such a bound is a value, at a search bound it may lie
+        beyond (:func:`pipeline.model.diagnosis.bound_warnings`).
     """
 
     name: str
@@ -144,6 +149,7 @@ class EffectParam:
     neutral: float
     unit: str = "-"
     doc: str = ""
+    limits: tuple[bool, bool] = (False, False)
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.lo) and np.isfinite(self.hi) and self.lo < self.hi):

@@ -55,7 +55,8 @@ class ImpactVelocity(Effect):
         lo, hi, start = ratio_bounds(ctx)
         doc = ("impact speed / sqrt(2 g h)" if not math.isfinite(ctx.speed_ratio) else
                "impact speed / sqrt(2 g h), constrained by the head markers' speed")
-        return (EffectParam("velocity_ratio", lo, hi, start, "-", doc),)
+        measured = math.isfinite(ctx.speed_ratio)
+        return (EffectParam("velocity_ratio", lo, hi, start, "-", doc, (measured, measured)),)
 
     def measured(self, ctx: ModelContext, /):
         if not ctx.speed_ratio_detected:

@@ -26,6 +26,12 @@ class PlateParameters(Effect):
                 EffectParam("plate_mass_ratio", 0.5, 2.0, 1.0, "-",
                             "in-situ / datasheet moving top mass"))
 
+    def derived(self, values, ctx: ModelContext, /):
+        # the in-situ plate in the units of session.toml [plate], to be typed in there
+        return {"plate_natural_frequency_hz":
+                float(values["plate_freq_ratio"]) * ctx.plate_freq_hz,
+                "plate_top_mass_kg": float(values["plate_mass_ratio"]) * ctx.plate_mass}
+
     def apply(self, params, values, ctx: ModelContext, /):
         out = dict(params)
         out.update(plate_si(ctx, mass_ratio=values["plate_mass_ratio"],

@@ -27,7 +27,7 @@ class SensorBandwidth(Effect):
 
     def parameters(self, ctx: ModelContext, /):
         return (EffectParam("sensor_period_ms", 0.0, 12.5, 0.0, "ms",
-                            "1 / low-pass cutoff (0: ideal sensor)"),)
+                            "1 / low-pass cutoff (0: ideal sensor)", (True, False)),)
 
     def apply(self, params, values, ctx: ModelContext, /):
         out = dict(params)

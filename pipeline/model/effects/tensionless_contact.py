@@ -35,7 +35,7 @@ class TensionlessContact(Effect):
     def parameters(self, ctx: ModelContext, /):
         return (EffectParam("hc_blend", 0.0, 1.0, 0.0, "-",
                             "share of the damping proportional to the compression "
-                            "(0: Kelvin-Voigt, 1: pure Hunt-Crossley)"),
+                            "(0: Kelvin-Voigt, 1: pure Hunt-Crossley)", (True, True)),
                 EffectParam("hc_delta_ref_frac", 0.1, 3.0, 0.5, "x_max",
                             "compression at which the proportional damping reaches c"))
 

@@ -22,7 +22,7 @@ class TwoBody(Effect):
 
     def parameters(self, ctx: ModelContext, /):
         return (EffectParam("torso_mass_frac", 0.02, 1.0, 0.02, "dummy mass",
-                            "torso mass / dummy mass"),
+                            "torso mass / dummy mass", (False, True)),
                 EffectParam("neck_freq_hz", 5.0, 200.0, 40.0, "Hz",
                             "neck natural frequency with the torso mass"),
                 EffectParam("neck_zeta", 0.02, 1.0, 0.2, "-", "neck damping ratio"))
