@@ -13,6 +13,11 @@ Targets (issue 16, this 2-core machine), each measured with the real Makefile:
   run`` does);
 * **no change** <= 5 s: a second ``make run`` into that OUT folder.
 
+Each case also reports ``cpu_s``: the user + system CPU seconds of every process the make
+run started (``getrusage`` of the waited-for children), and ``cpu_floor_s`` = ``cpu_s`` /
+the machine's cores: no schedule of that work finishes sooner, so a target below it needs
+less work, not more overlap.
+
 ``PIPELINE_BENCH_FRESH=0`` leaves the fresh case out (it takes minutes). Also reported:
 per-stage seconds and statuses of the warm run (from its summary table; stages run side
 by side, so they do not add up to the total, and a stage's seconds leave out its waits
@@ -24,6 +29,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import resource
 import shutil
 import subprocess
 import tempfile
@@ -47,17 +53,30 @@ def _stage_seconds(log: str) -> dict[str, float]:
     return out
 
 
-def _make(target: str, out: Path | None, cwd: Path, env: dict[str, str]) -> tuple[float, str]:
+def _cpu() -> float:
+    """User + system CPU seconds of this process's terminated, waited-for descendants."""
+    u = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return u.ru_utime + u.ru_stime
+
+
+def _cpu_fields(cpu_s: float) -> dict:
+    cores = os.cpu_count() or 1
+    return {"cpu_s": round(cpu_s, 1), "cores": cores, "cpu_floor_s": round(cpu_s / cores, 1)}
+
+
+def _make(target: str, out: Path | None, cwd: Path, env: dict[str, str]
+          ) -> tuple[float, str, float]:
+    """Run ``make target``; its wall seconds, output and CPU seconds (:func:`_cpu`)."""
     args = ["make", "--no-print-directory", target]
     if out is not None:
         args += [f"SESSION={cwd / 'sample_data' / 'session'}", f"OUT={out}"]
-    t0 = time.perf_counter()
+    c0, t0 = _cpu(), time.perf_counter()
     r = subprocess.run(args, cwd=cwd, capture_output=True, text=True, env=env, timeout=3600)
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, _cpu() - c0
     if r.returncode != 0:
         raise RuntimeError(f"make {target} failed ({r.returncode}): {r.stdout[-1500:]} "
                            f"{r.stderr[-1500:]}")
-    return dt, r.stdout + r.stderr
+    return dt, r.stdout + r.stderr, cpu
 
 
 def _fresh(tmp: Path) -> dict:
@@ -69,11 +88,12 @@ def _fresh(tmp: Path) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "VIRTUAL_ENV")}
     env.update(PIPELINE_PROGRESS="0", UV_CACHE_DIR=str(tmp / "uv-cache"),
                PIP_NO_CACHE_DIR="1")
-    setup_s, _ = _make("setup", None, clone, env)
-    run_s, log = _make("run", clone / "out", clone, env)
+    setup_s, _, setup_cpu = _make("setup", None, clone, env)
+    run_s, log, run_cpu = _make("run", clone / "out", clone, env)
     total = setup_s + run_s
     return {"setup_s": round(setup_s, 2), "run_s": round(run_s, 2), "total_s": round(total, 2),
             "target_s": TARGET_FRESH_S, "within_target": total <= TARGET_FRESH_S,
+            **_cpu_fields(setup_cpu + run_cpu),
             "stage_s": _stage_seconds(log),
             "installer": "uv" if (clone / ".venv" / "bin" / "uv").exists() else "pip"}
 
@@ -88,20 +108,20 @@ def run() -> dict:
     env = {**os.environ, "PIPELINE_PROGRESS": "0"}
     try:
         out = tmp / "out"
-        warm_s, warm_log = _make("run", out, ROOT, env)
+        warm_s, warm_log, warm_cpu = _make("run", out, ROOT, env)
         # The rerun must find nothing changed. If a source file was edited while the first
         # run went on (a shared working tree), make rightly reruns what depends on it; then
         # that catch-up run is reported too and the next one is the no-change measurement.
         catch_up = []
-        again_s, again_log = _make("run", out, ROOT, env)
+        again_s, again_log, _ = _make("run", out, ROOT, env)
         while again_log.count("--only") and len(catch_up) < 2:
             catch_up.append({"s": round(again_s, 2), "stages": again_log.count("--only")})
-            again_s, again_log = _make("run", out, ROOT, env)
+            again_s, again_log, _ = _make("run", out, ROOT, env)
         stamps = {p.name: json.loads(p.read_text()).get("status")
                   for p in sorted((out / ".stamps").iterdir()) if not p.name.endswith("-key")}
         result = {
             "warm": {"s": round(warm_s, 2), "target_s": TARGET_WARM_S,
-                     "within_target": warm_s <= TARGET_WARM_S,
+                     "within_target": warm_s <= TARGET_WARM_S, **_cpu_fields(warm_cpu),
                      "definition": "installed venv, valid numba cache, empty OUT"},
             "nochange": {"s": round(again_s, 3), "target_s": TARGET_NOCHANGE_S,
                          "within_target": again_s <= TARGET_NOCHANGE_S,
