@@ -51,9 +51,18 @@ def test_plate_filter_matches_lsim():
     assert_allclose(y, y_ref, atol=2e-3 * np.max(np.abs(y_ref)))
 
 
-def test_sampled_pulse_is_pulse_model_at_the_samples():
-    """The compiled residual model (what the fit evaluates) against the numpy one, over
-    the fit's bounds: before contact (0), across separation, and past the fine grid."""
+def _composed(t, *, t0, amplitude, freq_hz, zeta, plate_hz, plate_zeta, h):
+    """The pulse model from its numpy building blocks (each tested above)."""
+    tf = np.arange(0.0, max(np.max(t) - t0, 10 * h) + 2 * h, h)
+    fp = plate_filter(kv_pulse(tf, amplitude=amplitude, freq_hz=freq_hz, zeta=zeta), dt=h,
+                      freq_hz=plate_hz, zeta=plate_zeta)
+    return np.interp(t - t0, tf, fp, left=0.0, right=fp[-1]), tf + t0, fp
+
+
+def test_compiled_pulse_model_is_its_numpy_composition():
+    """pulse_model and sampled_pulse (what the fit evaluates, compiled) against
+    kv_pulse -> plate_filter -> np.interp, over the fit's bounds: before contact (0),
+    across separation, and past the fine grid."""
     rng = np.random.default_rng(3)
     for _ in range(200):
         kw = dict(t0=rng.uniform(0.1, 0.101), amplitude=rng.uniform(10.0, 9000.0),
@@ -61,10 +70,15 @@ def test_sampled_pulse_is_pulse_model_at_the_samples():
                   plate_hz=rng.uniform(185.0, 3700.0), plate_zeta=rng.uniform(0.0, 0.2))
         h = float(rng.choice([1e-5, 2.5e-6, 1.25e-5]))
         t = np.arange(0.095, 0.14, 1e-3) + rng.uniform(0.0, 1e-3)
-        ref = pulse_model(t, h=h, **kw)[0]
+        ref, tf_ref, fp_ref = _composed(t, h=h, **kw)
+        y, tf, fp = pulse_model(t, h=h, **kw)
         # same arithmetic in another order: agreement to rounding (1e-10 of the peak)
-        assert_allclose(sampled_pulse(t, h=h, **kw), ref, rtol=0,
-                        atol=1e-10 * np.max(np.abs(ref)))
+        tol = 1e-10 * np.max(np.abs(fp_ref))
+        assert tf.shape == tf_ref.shape
+        assert_allclose(tf, tf_ref, rtol=0, atol=1e-15)
+        assert_allclose(fp, fp_ref, rtol=0, atol=tol)
+        assert_allclose(y, ref, rtol=0, atol=tol)
+        assert_allclose(sampled_pulse(t, h=h, **kw), ref, rtol=0, atol=tol)
         assert np.all(sampled_pulse(t, h=h, **kw)[t < kw["t0"]] == 0.0)
 
 

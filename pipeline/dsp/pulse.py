@@ -97,30 +97,39 @@ def pulse_model(t: np.ndarray, /, *, t0: float, amplitude: float, freq_hz: float
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Plate force of the pulse model at instants ``t`` (s).
 
-    Returns the model at ``t`` and the fine-grid time and plate force (step ``h``, s) from
-    contact to ``max(t)``.
+    :func:`kv_pulse` on the grid ``j h`` from contact to ``max(t)`` through
+    :func:`plate_filter` (compiled in one pass, :func:`_fine`), interpolated linearly at
+    ``t`` (0 before contact). Returns the model at ``t`` and the fine-grid time and plate
+    force (step ``h``, s).
     """
     t = np.asarray(t, dtype=float)
-    span = max(float(np.max(t)) - t0, 10 * h)
-    tf = np.arange(0.0, span + 2 * h, h)
-    fp = plate_filter(kv_pulse(tf, amplitude=amplitude, freq_hz=freq_hz, zeta=zeta), dt=h,
-                      freq_hz=plate_hz, zeta=plate_zeta)
+    n = _grid_size(float(np.max(t)) - t0, h)
+    fp = _fine(n, *_coefficients(amplitude, freq_hz, zeta, plate_hz, plate_zeta, h))
+    tf = np.arange(n) * h
     out = np.interp(t - t0, tf, fp, left=0.0, right=fp[-1])
     return out, tf + t0, fp
 
 
-@njit(cache=True)
-def _sampled(x: np.ndarray, t0: float, amplitude: float, w: float, zeta: float,
-             b: np.ndarray, a: np.ndarray, h: float) -> np.ndarray:  # pragma: no cover (jit)
-    """:func:`pulse_model`'s first output, compiled (the fit's residual runs it ~100 times).
+def _grid_size(span: float, h: float, /) -> int:
+    """Points of the fine grid ``0, h, 2h, ...`` that covers ``span`` (s) and two steps
+    more (at least ten steps): ``np.arange(0, max(span, 10 h) + 2 h, h).size``."""
+    return int(math.ceil((max(span, 10 * h) + 2 * h) / h))
 
-    The same computation in one pass: the Kelvin-Voigt pulse on the grid ``j h`` (zero from
-    its first non-positive force after contact on), the Tustin filter ``b, a`` in the
-    transposed direct form of ``scipy.signal.lfilter``, and linear interpolation at the
-    increasing instants ``x`` (s), 0 before contact, the last grid value after it.
-    """
-    span = max(x[-1] - t0, 10 * h)
-    n = int(math.ceil((span + 2 * h) / h))
+
+def _coefficients(amplitude: float, freq_hz: float, zeta: float, plate_hz: float,
+                  plate_zeta: float, h: float, /) -> tuple:
+    """:func:`_fine`'s arguments after ``n``: the pulse's, the Tustin filter's, ``h``."""
+    b, a = _tustin(h, plate_hz, plate_zeta)
+    return (float(amplitude), 2 * np.pi * float(freq_hz), float(zeta), np.asarray(b, float),
+            np.asarray(a, float), float(h))
+
+
+@njit(cache=True)
+def _fine(n: int, amplitude: float, w: float, zeta: float, b: np.ndarray, a: np.ndarray,
+          h: float) -> np.ndarray:  # pragma: no cover (jit)
+    """Plate force on the grid ``j h`` (j < n), N: :func:`kv_pulse` (zero from its first
+    non-positive force after contact on) through the Tustin filter ``b, a`` of
+    :func:`plate_filter`, in the transposed direct form of ``scipy.signal.lfilter``."""
     wd = w * math.sqrt(max(1.0 - zeta * zeta, 1e-12))
     b0, b1, b2 = b[0] / a[0], b[1] / a[0], b[2] / a[0]
     a1, a2 = a[1] / a[0], a[2] / a[0]
@@ -140,6 +149,15 @@ def _sampled(x: np.ndarray, t0: float, amplitude: float, w: float, zeta: float,
         z0 = b1 * f - a1 * y + z1
         z1 = b2 * f - a2 * y
         fp[j] = y
+    return fp
+
+
+@njit(cache=True)
+def _sampled(x: np.ndarray, t0: float, n: int, amplitude: float, w: float, zeta: float,
+             b: np.ndarray, a: np.ndarray, h: float) -> np.ndarray:  # pragma: no cover (jit)
+    """:func:`pulse_model`'s first output at the increasing instants ``x`` (s), without
+    the fine grid's arrays (the fit's residual runs it ~100 times a fit)."""
+    fp = _fine(n, amplitude, w, zeta, b, a, h)
     out = np.empty(x.size)
     for k in range(x.size):
         u = x[k] - t0
@@ -158,10 +176,9 @@ def sampled_pulse(t: np.ndarray, /, *, t0: float, amplitude: float, freq_hz: flo
                   zeta: float, plate_hz: float, plate_zeta: float, h: float = 1e-5
                   ) -> np.ndarray:
     """:func:`pulse_model` at the increasing instants ``t`` (s) only, compiled; N."""
-    b, a = _tustin(h, plate_hz, plate_zeta)
-    return _sampled(np.ascontiguousarray(t, dtype=float), float(t0), float(amplitude),
-                    2 * np.pi * float(freq_hz), float(zeta), np.asarray(b), np.asarray(a),
-                    float(h))
+    x = np.ascontiguousarray(t, dtype=float)
+    return _sampled(x, float(t0), _grid_size(float(x[-1]) - t0, h),
+                    *_coefficients(amplitude, freq_hz, zeta, plate_hz, plate_zeta, h))
 
 
 def fit_pulse(time: np.ndarray, force: np.ndarray, /, *, phases: Phases, level: float,
