@@ -13,7 +13,7 @@ from scipy import signal as sps
 
 from pipeline.dsp.onset import find_onset
 from pipeline.dsp.phases import impact_phases
-from pipeline.dsp.pulse import fit_pulse, kv_pulse, plate_filter, pulse_model, sampled_pulse
+from pipeline.dsp.pulse import fit_pulse, kv_pulse, plate_filter, pulse_model
 
 from trial_factory import make_trial
 
@@ -59,10 +59,10 @@ def _composed(t, *, t0, amplitude, freq_hz, zeta, plate_hz, plate_zeta, h):
     return np.interp(t - t0, tf, fp, left=0.0, right=fp[-1]), tf + t0, fp
 
 
-def test_compiled_pulse_model_is_its_numpy_composition():
-    """pulse_model and sampled_pulse (what the fit evaluates, compiled) against
-    kv_pulse -> plate_filter -> np.interp, over the fit's bounds: before contact (0),
-    across separation, and past the fine grid."""
+def test_pulse_model_is_its_composition():
+    """pulse_model (what the fit evaluates; the pulse computed up to its separation only)
+    against kv_pulse -> plate_filter -> np.interp on the whole grid, over the fit's
+    bounds: before contact (0), across separation, and past the fine grid."""
     rng = np.random.default_rng(3)
     for _ in range(200):
         kw = dict(t0=rng.uniform(0.1, 0.101), amplitude=rng.uniform(10.0, 9000.0),
@@ -78,8 +78,7 @@ def test_compiled_pulse_model_is_its_numpy_composition():
         assert_allclose(tf, tf_ref, rtol=0, atol=1e-15)
         assert_allclose(fp, fp_ref, rtol=0, atol=tol)
         assert_allclose(y, ref, rtol=0, atol=tol)
-        assert_allclose(sampled_pulse(t, h=h, **kw), ref, rtol=0, atol=tol)
-        assert np.all(sampled_pulse(t, h=h, **kw)[t < kw["t0"]] == 0.0)
+        assert np.all(y[t < kw["t0"]] == 0.0)
 
 
 def test_pulse_fit_recovers_its_own_model_exactly():

@@ -25,12 +25,10 @@ Arrays are in SI units (s, N).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
-import math
-
 import numpy as np
-from numba import njit
 from scipy import optimize, signal as sps
 
 from .onset import foot_span
@@ -78,18 +76,12 @@ def plate_filter(force: np.ndarray, /, *, dt: float, freq_hz: float, zeta: float
     ``H(s) = (2 zeta w s + w^2) / (s^2 + 2 zeta w s + w^2)`` discretised with the bilinear
     (Tustin) transform at step ``dt`` (s); the plate starts at rest.
     """
-    b, a = _tustin(dt, freq_hz, zeta)
-    return sps.lfilter(b, a, force)
-
-
-def _tustin(dt: float, freq_hz: float, zeta: float) -> tuple[list[float], list[float]]:
-    """Numerator and denominator of :func:`plate_filter`'s discrete filter (``a[0]`` first)."""
     w = 2 * np.pi * freq_hz
     b1, b0, a1, a0 = 2 * zeta * w, w ** 2, 2 * zeta * w, w ** 2
     K = 2.0 / dt  # s -> K (1 - 1/z) / (1 + 1/z)
     b = [b1 * K + b0, 2 * b0, b0 - b1 * K]
     a = [K * K + a1 * K + a0, 2 * a0 - 2 * K * K, K * K - a1 * K + a0]
-    return b, a
+    return sps.lfilter(b, a, force)
 
 
 def pulse_model(t: np.ndarray, /, *, t0: float, amplitude: float, freq_hz: float,
@@ -98,87 +90,32 @@ def pulse_model(t: np.ndarray, /, *, t0: float, amplitude: float, freq_hz: float
     """Plate force of the pulse model at instants ``t`` (s).
 
     :func:`kv_pulse` on the grid ``j h`` from contact to ``max(t)`` through
-    :func:`plate_filter` (compiled in one pass, :func:`_fine`), interpolated linearly at
-    ``t`` (0 before contact). Returns the model at ``t`` and the fine-grid time and plate
-    force (step ``h``, s).
+    :func:`plate_filter` (:func:`_fine`), interpolated linearly at ``t`` (0 before
+    contact). Returns the model at ``t`` and the fine-grid time and plate force (step
+    ``h``, s).
     """
     t = np.asarray(t, dtype=float)
-    n = _grid_size(float(np.max(t)) - t0, h)
-    fp = _fine(n, *_coefficients(amplitude, freq_hz, zeta, plate_hz, plate_zeta, h))
+    # the grid np.arange(0, span + 2 h, h), span at least 10 h
+    n = int(math.ceil((max(float(np.max(t)) - t0, 10 * h) + 2 * h) / h))
+    fp = _fine(n, amplitude=amplitude, freq_hz=freq_hz, zeta=zeta, plate_hz=plate_hz,
+               plate_zeta=plate_zeta, h=h)
     tf = np.arange(n) * h
     out = np.interp(t - t0, tf, fp, left=0.0, right=fp[-1])
     return out, tf + t0, fp
 
 
-def _grid_size(span: float, h: float, /) -> int:
-    """Points of the fine grid ``0, h, 2h, ...`` that covers ``span`` (s) and two steps
-    more (at least ten steps): ``np.arange(0, max(span, 10 h) + 2 h, h).size``."""
-    return int(math.ceil((max(span, 10 * h) + 2 * h) / h))
-
-
-def _coefficients(amplitude: float, freq_hz: float, zeta: float, plate_hz: float,
-                  plate_zeta: float, h: float, /) -> tuple:
-    """:func:`_fine`'s arguments after ``n``: the pulse's, the Tustin filter's, ``h``."""
-    b, a = _tustin(h, plate_hz, plate_zeta)
-    return (float(amplitude), 2 * np.pi * float(freq_hz), float(zeta), np.asarray(b, float),
-            np.asarray(a, float), float(h))
-
-
-@njit(cache=True)
-def _fine(n: int, amplitude: float, w: float, zeta: float, b: np.ndarray, a: np.ndarray,
-          h: float) -> np.ndarray:  # pragma: no cover (jit)
-    """Plate force on the grid ``j h`` (j < n), N: :func:`kv_pulse` (zero from its first
-    non-positive force after contact on) through the Tustin filter ``b, a`` of
-    :func:`plate_filter`, in the transposed direct form of ``scipy.signal.lfilter``."""
-    wd = w * math.sqrt(max(1.0 - zeta * zeta, 1e-12))
-    b0, b1, b2 = b[0] / a[0], b[1] / a[0], b[2] / a[0]
-    a1, a2 = a[1] / a[0], a[2] / a[0]
-    fp = np.empty(n)
-    z0 = z1 = 0.0
-    off = False
-    for j in range(n):
-        tp = j * h
-        f = 0.0
-        if not off:
-            s_, c_ = math.sin(wd * tp), math.cos(wd * tp)
-            f = amplitude * math.exp(-zeta * w * tp) * ((w / wd) * s_ + 2 * zeta * (
-                c_ - (zeta * w / wd) * s_))
-            if tp > 0.0 and f <= 0.0:
-                off, f = True, 0.0
-        y = b0 * f + z0
-        z0 = b1 * f - a1 * y + z1
-        z1 = b2 * f - a2 * y
-        fp[j] = y
-    return fp
-
-
-@njit(cache=True)
-def _sampled(x: np.ndarray, t0: float, n: int, amplitude: float, w: float, zeta: float,
-             b: np.ndarray, a: np.ndarray, h: float) -> np.ndarray:  # pragma: no cover (jit)
-    """:func:`pulse_model`'s first output at the increasing instants ``x`` (s), without
-    the fine grid's arrays (the fit's residual runs it ~100 times a fit)."""
-    fp = _fine(n, amplitude, w, zeta, b, a, h)
-    out = np.empty(x.size)
-    for k in range(x.size):
-        u = x[k] - t0
-        if u < 0.0:
-            out[k] = 0.0
-            continue
-        j = int(u / h)
-        if j >= n - 1:
-            out[k] = fp[n - 1]
-            continue
-        out[k] = fp[j] + (fp[j + 1] - fp[j]) * ((u - j * h) / h)
-    return out
-
-
-def sampled_pulse(t: np.ndarray, /, *, t0: float, amplitude: float, freq_hz: float,
-                  zeta: float, plate_hz: float, plate_zeta: float, h: float = 1e-5
-                  ) -> np.ndarray:
-    """:func:`pulse_model` at the increasing instants ``t`` (s) only, compiled; N."""
-    x = np.ascontiguousarray(t, dtype=float)
-    return _sampled(x, float(t0), _grid_size(float(x[-1]) - t0, h),
-                    *_coefficients(amplitude, freq_hz, zeta, plate_hz, plate_zeta, h))
+def _fine(n: int, /, *, amplitude: float, freq_hz: float, zeta: float, plate_hz: float,
+          plate_zeta: float, h: float) -> np.ndarray:
+    """``plate_filter(kv_pulse(j h))`` for ``j < n`` (N), the pulse evaluated only up to
+    one step past its half period: its first zero lies before ``pi / wd`` for every
+    ``zeta < 1``, so :func:`kv_pulse` separates within that grid and is zero after it.
+    The fit's residual calls this ~100 times a fit; the trigonometry on the whole grid
+    was most of its time."""
+    wd = 2 * np.pi * freq_hz * math.sqrt(max(1.0 - zeta ** 2, 1e-12))
+    m = min(n, int(math.pi / (wd * h)) + 2)
+    x = np.zeros(n)
+    x[:m] = kv_pulse(np.arange(m) * h, amplitude=amplitude, freq_hz=freq_hz, zeta=zeta)
+    return plate_filter(x, dt=h, freq_hz=plate_hz, zeta=plate_zeta)
 
 
 def fit_pulse(time: np.ndarray, force: np.ndarray, /, *, phases: Phases, level: float,
@@ -245,7 +182,7 @@ def fit_pulse(time: np.ndarray, force: np.ndarray, /, *, phases: Phases, level: 
         return d
 
     def model(x: np.ndarray) -> np.ndarray:
-        return sampled_pulse(tt, h=h, **unpack(x))
+        return pulse_model(tt, h=h, **unpack(x))[0]
 
     # the plate may be stiffer than its datasheet says (or absent: a load cell under a
     # headform): where the samples can show it (a quarter of the rate), its frequency may
