@@ -324,7 +324,16 @@ def test_bad_limits_are_config_errors():
         == IngestConfig(read_timeout_s=5.0, read_memory_mb=2048)
 
 
-def test_an_interrupted_call_kills_the_worker():
+@pytest.fixture
+def ctrl_c():
+    """Python's Ctrl-C handler for the test: a shell starts a background job (``make test
+    &``) with SIGINT ignored, and Python then keeps ignoring it."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
+def test_an_interrupted_call_kills_the_worker(ctrl_c):
     with IsolatedReader(target=_fake) as r:
         pid = r.pid
         main = threading.main_thread().ident
