@@ -1392,6 +1392,11 @@ def bound_warnings(rounds: Sequence[Mapping[str, Any]], /) -> list[str]:
     rounds : sequence of mappings
         The diagnosis' ``rounds`` (``selected``, ``ranking`` entries with ``bounds``,
         ``limits`` and ``effect_params``).
+
+    Returns
+    -------
+    list of str
+        In round order, then in the order of the effect's parameters.
     """
     out = []
     for r in rounds:
