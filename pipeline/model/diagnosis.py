@@ -1373,13 +1373,9 @@ def named(verdict: Mapping[str, Any], /) -> list[str]:
             for e in verdict.get("effects") or []]
 
 
-#: A named effect's parameter this close to a search bound (fraction of the range) is
-#: reported at it (identify's rule for its continuous coordinates).
-AT_BOUND_FRAC = 0.005
-
-
 def bound_warnings(rounds: Sequence[Mapping[str, Any]], /) -> list[str]:
-    """One message per parameter of a selected effect fitted at a search bound.
+    """One message per parameter of a selected effect fitted at a search bound (within
+    :data:`pipeline.model.identification.AT_BOUND_FRAC`, 0.5 %, of its range, as identify).
 
     Such a value may lie beyond the bound: the effect's shrink may then be understated,
     and the fitted value is not an estimate of the quantity (e.g. a plate's in-situ
@@ -1406,7 +1402,7 @@ def bound_warnings(rounds: Sequence[Mapping[str, Any]], /) -> list[str]:
             continue
         values, limits = entry.get("effect_params") or {}, entry.get("limits") or {}
         for name, (lo, hi) in (entry.get("bounds") or {}).items():
-            v, tol = values.get(name), AT_BOUND_FRAC * (hi - lo)
+            v, tol = values.get(name), ident.AT_BOUND_FRAC * (hi - lo)
             hard = limits.get(name, (False, False))
             side = ("lower", lo) if v is not None and v <= lo + tol and not hard[0] else (
                 ("upper", hi) if v is not None and v >= hi - tol and not hard[1] else None)

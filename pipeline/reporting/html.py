@@ -595,7 +595,8 @@ def _section_warnings(fx: Facts, w: Warnings) -> str:
                    "means.</p>" + table(w.peaks))
     out.append("<h3>Identified parameters: search bounds, identifiability, convergence</h3>"
                + table(w.bounds))
-    out.append("<h3>Analysis: data used otherwise than configured</h3>" + table(w.analysis))
+    out.append("<h3>Analysis: data used otherwise than configured, named effects at a "
+               "search bound</h3>" + table(w.analysis))
     out.append(f"<h3>Trials left out ({len(w.excluded)})</h3>")
     by: dict[str, int] = {}
     for r in w.excluded:

@@ -201,8 +201,6 @@ _RANGE_OPTION = {"mass_frac": "mass_range_frac", "freq_hz": "freq_range_hz",
                  "alpha_c": "alpha_c_range"}
 _STEP_OPTION = {"mass_frac": "mass_step_frac", "freq_hz": "freq_step_hz",
                 "zeta": "zeta_step"}
-#: Closeness to a bound, as a fraction of the range, of a coordinate without a grid step.
-_NEAR_FRAC = 0.005
 
 
 def bound_warnings(result: dict[str, Any], /, *, config: IdentifyConfig) -> list[dict]:
@@ -241,7 +239,7 @@ def bound_warnings(result: dict[str, Any], /, *, config: IdentifyConfig) -> list
         value = float(params[name])
         step = _STEP_OPTION.get(name)
         tol = (0.5 * float(getattr(config, step)) if step is not None
-               else _NEAR_FRAC * (hi - lo))
+               else ident.AT_BOUND_FRAC * (hi - lo))
         for side, bound in (("lower", lo), ("upper", hi)):
             if abs(value - bound) <= tol + 1e-12 * max(1.0, abs(bound)):
                 out.append(warning(

@@ -689,8 +689,8 @@ def check(*, strengths: Sequence[Any] = DEFAULT_SWEEP, seeds: int = DEFAULT_SEED
     wall = time.perf_counter() - t0
     ok = [r for r in results if not r.get("error")]
     singles = [r for r in ok if r["kind"] == "single"]
-    strs = list(dict.fromkeys([_strength_label(s) for s in strengths]
-                              + [b for v in bracketed.values() for b in v]))
+    swept = list(dict.fromkeys(_strength_label(s) for s in strengths))
+    strs = list(dict.fromkeys(swept + [b for v in bracketed.values() for b in v]))
     out = {
         "date": _dt.date.today().isoformat(),
         "cases": results,
@@ -705,7 +705,7 @@ def check(*, strengths: Sequence[Any] = DEFAULT_SWEEP, seeds: int = DEFAULT_SEED
         "null": {"n": sum(r["kind"] == "null" for r in ok),
                  "false_effects": sum(len(r["false_effects"]) for r in ok
                                       if r["kind"] == "null")},
-        "settings": {"strengths": list(dict.fromkeys(_strength_label(s) for s in strengths)),
+        "settings": {"strengths": swept,
                      "seeds": seeds, "null_grid": null_grid,
                      "bracket": int(bracket) if oracle else 0, "bracketed": bracketed,
                      "grid_seed": grid_seed, "pair_seeds": pair_seeds,

@@ -29,8 +29,8 @@ from .problem import (CURVE_STEP_S, DE_TOL, MODELS, SIM_DURATION_S, BilinearRepe
 from .search import (Evaluator, GridChunk, GridResult, Mapper, PopulationRun, RefineResult,
                      chunk_bounds, grid_points, grid_search, population_search,
                      refine)
-from .space import (BILINEAR_NAMES, LINEAR_NAMES, ParameterSpace, at_bounds, bilinear_space,
-                    grid_axis, linear_space, modal_to_physical, space_of)
+from .space import (AT_BOUND_FRAC, BILINEAR_NAMES, LINEAR_NAMES, ParameterSpace, at_bounds,
+                    bilinear_space, grid_axis, linear_space, modal_to_physical, space_of)
 from .posterior import (NOT_IDENTIFIABLE_FRAC, intervals, likelihood_sd,
                         parameter_posterior, sample_posterior, start_scale)
 from .uncertainty import local_curvature, spread
@@ -40,7 +40,7 @@ from .validation import (COUPLINGS, PAPER, compare_models, interaction_study, ke
 __all__ = [
     # space
     "LINEAR_NAMES", "BILINEAR_NAMES", "ParameterSpace", "modal_to_physical", "linear_space",
-    "bilinear_space", "space_of", "grid_axis", "at_bounds",
+    "bilinear_space", "space_of", "grid_axis", "at_bounds", "AT_BOUND_FRAC",
     # search
     "Evaluator", "Mapper", "chunk_bounds", "grid_points", "GridChunk",
     "GridResult", "grid_search", "RefineResult", "refine", "PopulationRun",

@@ -223,7 +223,13 @@ def grid_axis(lo: float, hi: float, step: float, /) -> np.ndarray:
     return np.round(ax, 12)
 
 
-def at_bounds(space: ParameterSpace, x: np.ndarray, /, *, frac: float = 0.005) -> list[str]:
+#: Closeness to a bound, as a fraction of the range, that counts as "pinned at the bound"
+#: (identify's coordinates without a grid step, the tables, the diagnosis' named effects).
+AT_BOUND_FRAC = 0.005
+
+
+def at_bounds(space: ParameterSpace, x: np.ndarray, /, *,
+              frac: float = AT_BOUND_FRAC) -> list[str]:
     """Names of the coordinates within ``frac`` of their range from a bound.
 
     Parameters
