@@ -267,6 +267,29 @@ def test_sampler_equals_sample_batch_and_refuses_alike():
         s({**{k: v[:1] for k, v in body.items()}, "mass": np.array([-0.1])})
 
 
+def test_sampler_offset_equals_shifted_instants():
+    # a nuisance offset on the quick path is sample_batch at the shifted instants (the
+    # first instants may then fall before contact: the tared plate at rest). Equal to
+    # rounding: the quick path steps by the unshifted instants' spacing, sample_batch by
+    # the shifted ones' (an ulp apart)
+    P = _paper_sets(12, seed=15, bilinear=True)
+    plate = {k: v for k, v in _plate(mf=15.0, ff=370.0, zf=0.01, h=0.5).items()
+             if k.startswith("surface_") or k == "impact_velocity"}
+    body = {k: P[k] for k in exact.Sampler.VARYING}
+    t = T[T >= 0]
+    meas = np.linspace(0.0, 300.0, t.size)
+    s = exact.Sampler(plate, sample_times=t, body="bilinear", measured=meas)
+    for offset in (0.0, 3.7e-4, -1.3e-3):    # the first call (offset 0) prepares
+        got = s(body, return_samples=True, offset=offset)
+        ref = exact.sample_batch({**plate, **body}, sample_times=t + offset,
+                                 body="bilinear", measured=meas, return_samples=True)
+        assert_allclose(got.rss, ref.rss, rtol=1e-11, atol=0)
+        assert_allclose(got.samples, ref.samples, rtol=0, atol=1e-9)  # N, of ~1e3
+    assert np.all(got.samples[:, 0] == 0.0)    # the instant before contact
+    with pytest.raises(ModelError, match="offset must be finite seconds, got nan"):
+        s(body, offset=float("nan"))
+
+
 def test_sampler_stop_above_keeps_every_set_below_it():
     # sets whose RSS exceeds their stop value may stop early: below it the RSS is exact,
     # above it the returned value lies between the stop value and the full RSS

@@ -245,3 +245,23 @@ def test_identify_problem_rejects_unknown_model_and_missing_linear():
         ident.identify_problem(prob, config=PAPER_RANGES, model="cubic")
     with pytest.raises(ModelError, match="bilinear identification needs the linear result"):
         ident.identify_problem(prob, config=PAPER_RANGES, model="bilinear")
+
+
+def test_cost_with_offset_shares_the_sampler_and_equals_shifted_instants():
+    # with_offset (the refinement over the impact instant) reuses the prepared exact
+    # sampler; its RSS is the cost built on the shifted instants
+    t = np.arange(0.0, 0.02, 1e-3)
+    plate = {"surface_mass": 15.0, "surface_stiffness": 8.0e7, "surface_damping": 1.5e4}
+    meas = 300.0 * np.sin(np.pi * t / 0.02)
+    base = ident.KernelCost(body="linear", surface=plate, impact_velocity=4.4, dt=1e-5,
+                            coupling="monolithic", sample_times=t, measured=meas,
+                            offset=0.0, g=9.81, exact=True)
+    body = {"mass": np.array([0.12, 0.2]), "stiffness": np.array([9e4, 2e5]),
+            "damping": np.array([40.0, 90.0])}
+    base(body)
+    for off in (2.5e-4, -7e-4):
+        shifted = base.with_offset(off)
+        assert shifted._sampler is base._sampler
+        fresh = dataclasses.replace(base, sample_times=t + off)
+        assert_allclose(shifted(body), fresh(body), rtol=1e-13, atol=0)
+        assert_allclose(shifted.samples(body), fresh.samples(body), rtol=1e-13, atol=1e-12)

@@ -834,6 +834,12 @@ def _run_serial(par, rigid, two_body, sensor, clip, g, t_first, D, K, M, meas, h
                       d0, nrm0, Phi0, stop[j])
 
 
+# shared by every one-set batch; the kernels only read them (and left writable: numba
+# would compile a read-only array's specialisation as well)
+_OWN = np.full(1, -1, np.int64)
+_NONE = np.zeros(0, np.int64)
+
+
 def _shared_separated(par: np.ndarray, D: np.ndarray, M: np.ndarray, *, rigid: bool,
                       two_body: bool, sensor: bool) -> tuple[np.ndarray, np.ndarray]:
     """Per set, the index of its separated mode among the batch's distinct ones (-1: its
@@ -844,11 +850,13 @@ def _shared_separated(par: np.ndarray, D: np.ndarray, M: np.ndarray, *, rigid: b
     (an identification batch: one plate, one trial) the sets differ only in ``M``, and
     the few distinct step matrices are made once for the batch instead of once per set.
     Otherwise every set makes its own (``u0 = -1``)."""
+    n_sets = par.shape[1]
+    if n_sets < 2:
+        return _OWN, _NONE
     rows = [_MF, _KF, _CF, _FC] + ([_MH, _MT, _KN, _CN] if two_body else [])
     key = par[rows]
-    n_sets = par.shape[1]
-    if n_sets < 2 or not (np.all(key == key[:, :1]) and np.all(D == D[0])):
-        return np.full(n_sets, -1, np.int64), np.zeros(0, np.int64)
+    if not (np.all(key == key[:, :1]) and np.all(D == D[0])):
+        return np.full(n_sets, -1, np.int64), _NONE
     _, first, inv = np.unique(M, return_index=True, return_inverse=True)
     return inv.astype(np.int64).ravel(), first.astype(np.int64)
 
@@ -863,7 +871,7 @@ class SampledResult:
     rss: np.ndarray | None
 
 
-SERIAL_BELOW = 256
+SERIAL_BELOW = 32
 """Batches with fewer sets run on one thread (the parallel region's wake-up costs more)."""
 
 
@@ -1005,36 +1013,47 @@ def sample_batch(params: Mapping[str, Any], /, *, sample_times, body: str = "lin
                     serial_below=serial_below)
 
 
+def _layout(rigid: bool, two_body: bool, sensor: bool) -> tuple[np.ndarray, int]:
+    """The state's index rows ``ix`` (-1: the block is absent) and its size ``n``."""
+    key = (rigid, two_body, sensor)
+    if key not in _LAYOUTS:
+        ix = np.zeros(4, np.int64)
+        nxt = 2
+        ix[1:] = -1
+        for slot, present in ((1, two_body), (2, not rigid), (3, sensor)):
+            if present:
+                ix[slot] = nxt
+                nxt += 2
+        _LAYOUTS[key] = (ix, nxt + 1)
+    return _LAYOUTS[key]
+
+
+_LAYOUTS: dict[tuple[bool, bool, bool], tuple[np.ndarray, int]] = {}
+
+
 def _execute(par: np.ndarray, t_first: np.ndarray, D: np.ndarray, nk: np.ndarray,
              meas: np.ndarray, have_meas: bool, K: int, *, return_samples: bool,
              rigid: bool, two_body: bool, sensor: bool, clip: bool, g: float,
-             serial_below: int, stop_above: np.ndarray | None = None) -> SampledResult:
-    """Run the checked batch (:func:`sample_batch` after its checks; :class:`Sampler`)."""
-    # numba compiles one specialisation per array layout: hand it writable C arrays only
-    # (a one-set batch's instants are a read-only broadcast view), so one is compiled
-    par, t_first, D, nk, meas = (np.require(a, requirements=("C", "W"))
-                                 for a in (par, t_first, D, nk, meas))
-    if stop_above is not None:
-        stop_above = np.require(stop_above, float, ("C", "W"))
+             serial_below: int, stop_above: np.ndarray | None = None,
+             checked: bool = False) -> SampledResult:
+    """Run the checked batch (:func:`sample_batch` after its checks; :class:`Sampler`).
+
+    ``checked``: the arrays are already writable C arrays of the kernel's dtypes (the
+    sampler's quick path makes them so), and ``stop_above`` is one.
+    """
+    if not checked:
+        # numba compiles one specialisation per array layout: hand it writable C arrays
+        # only (a one-set batch's instants are a read-only broadcast view), so one is
+        # compiled
+        par, t_first, D, nk, meas = (np.require(a, requirements=("C", "W"))
+                                     for a in (par, t_first, D, nk, meas))
+        if stop_above is not None:
+            stop_above = np.require(stop_above, float, ("C", "W"))
     n_sets = par.shape[1]
     M = np.empty(n_sets, np.int64)
     _steps(par, D, rigid, two_body, M)
     samples = np.zeros((n_sets, K)) if return_samples else np.zeros((1, K))
-    ix = np.zeros(4, np.int64)
-    nxt = 2
-    ix[1] = -1
-    if two_body:
-        ix[1] = nxt
-        nxt += 2
-    ix[2] = -1
-    if not rigid:
-        ix[2] = nxt
-        nxt += 2
-    ix[3] = -1
-    if sensor:
-        ix[3] = nxt
-        nxt += 2
-    n = nxt + 1
+    ix, n = _layout(rigid, two_body, sensor)
     rss = np.empty(n_sets)
     u0, first = _shared_separated(par, D, M, rigid=rigid, two_body=two_body, sensor=sensor)
     if first.size == 0:
@@ -1043,9 +1062,11 @@ def _execute(par: np.ndarray, t_first: np.ndarray, D: np.ndarray, nk: np.ndarray
         shared = _NO_SHARED[n]
     else:
         shared = _separated(par, rigid, two_body, sensor, g, D, M, first, ix, n)
-    run = _run_serial if n_sets < max(int(serial_below), 2) else _run_parallel
-    # units of the parallel loop: at most BLOCK sets, at least two units a thread
-    blk = max(1, min(BLOCK, n_sets // (2 * numba.get_num_threads())))
+    if n_sets < max(int(serial_below), 2):
+        run, blk = _run_serial, 1
+    else:
+        # units of the parallel loop: at most BLOCK sets, at least two units a thread
+        run, blk = _run_parallel, max(1, min(BLOCK, n_sets // (2 * numba.get_num_threads())))
     run(par, rigid, two_body, sensor, clip, g, t_first, D, nk, M, meas, have_meas, samples,
         bool(return_samples), ix, n, rss, u0, *shared, blk,
         np.full(n_sets, math.inf) if stop_above is None else stop_above)
@@ -1085,12 +1106,16 @@ class Sampler:
         self._template: np.ndarray | None = None
 
     def __call__(self, varying: Mapping[str, Any], /, *, return_samples: bool = False,
-                 stop_above: np.ndarray | None = None) -> SampledResult:
+                 stop_above: np.ndarray | None = None, offset: float = 0.0
+                 ) -> SampledResult:
         """:func:`sample_batch` of ``fixed`` and ``varying`` (1-D arrays or scalars).
 
         ``stop_above`` (``(n_sets,)`` N^2, with ``measured``): a set whose RSS exceeds its
         value may stop there; its ``rss`` is then only some value above it (the sum so
         far), and its samples after that instant are not computed.
+
+        ``offset`` (s): the model is sampled at ``sample_times + offset`` (an impact
+        instant shifted by a nuisance offset), on the same quick path.
 
         Raises
         ------
@@ -1098,23 +1123,12 @@ class Sampler:
             As :func:`sample_batch`.
         """
         names = tuple(varying)
-        quick = self._template is not None and names == self._names
-        if quick:
-            vals = [np.asarray(varying[k], float) for k in names]
-            try:
-                shape = np.broadcast_shapes(*(v.shape for v in vals))
-            except ValueError:
-                shape = (0, 0)
-            quick = len(shape) == 1 and shape[0] > 0
-        if quick:
-            n_sets = shape[0]
-            par = np.repeat(self._template, n_sets, axis=1)
-            for r, v in zip(self._rows, vals):
-                par[r] = v
-            body = par[self._rows]
-            quick = bool(np.all((body > 0) & (body < math.inf)))  # positive, finite
-        if not quick:
-            res = sample_batch({**self._fixed, **varying}, sample_times=self._times,
+        par = None
+        if self._template is not None and names == self._names:
+            par = self._quick_rows([varying[k] for k in names])
+        if par is None:
+            res = sample_batch({**self._fixed, **varying},
+                               sample_times=self._times + float(offset),
                                return_samples=return_samples, **self._options)
             meas = self._options.get("measured")
             linear = self._options.get("body", "linear") == "linear"
@@ -1125,21 +1139,47 @@ class Sampler:
                     and (meas is None or np.ndim(meas) == 1)):
                 self._prepare(names)
             return res
-        o = self._options
+        offset = float(offset)
+        if not math.isfinite(offset):
+            raise ModelError(f"offset must be finite seconds, got {offset!r}", field="offset")
+        n_sets = par.shape[1]
         if n_sets not in self._rows_of:   # the instants' rows for this many sets
-            self._rows_of[n_sets] = (np.full(n_sets, self._times[0]),
-                                     np.full(n_sets, self._D),
-                                     np.full(n_sets, self._times.size, np.int64))
-        t_first, D, nk = self._rows_of[n_sets]
-        return _execute(par, t_first, D, nk, self._meas,
+            self._rows_of[n_sets] = (np.full(n_sets, self._D),
+                                     np.full(n_sets, self._times.size, np.int64),
+                                     np.full(n_sets, math.inf))
+        D, nk, no_stop = self._rows_of[n_sets]
+        if stop_above is None:
+            stop = no_stop
+        else:
+            stop = np.require(np.broadcast_to(np.asarray(stop_above, float), (n_sets,)),
+                              float, ("C", "W"))
+        f = self._flags
+        return _execute(par, np.full(n_sets, self._times[0] + offset), D, nk, self._meas,
                         self._have_meas, self._times.size, return_samples=return_samples,
-                        rigid=o.get("surface", "plate") == "rigid",
-                        two_body=bool(o.get("two_body", False)),
-                        sensor=bool(o.get("sensor", False)),
-                        clip=o.get("damper", "clip") == "clip", g=float(o.get("g", 9.81)),
-                        serial_below=int(o.get("serial_below", SERIAL_BELOW)),
-                        stop_above=None if stop_above is None else
-                        np.broadcast_to(np.asarray(stop_above, float), (n_sets,)))
+                        stop_above=stop, checked=True, **f)
+
+    def _quick_rows(self, vals: list[Any]) -> np.ndarray | None:
+        """The packed rows for the body's values (1-D, or scalars, broadcast), or None
+        where they are not the quick path's (not 1-D, empty, not positive and finite):
+        :func:`sample_batch` then checks them and says what is wrong."""
+        arrs = [np.asarray(v, float) for v in vals]
+        shapes = {a.shape for a in arrs}
+        if len(shapes) == 1:
+            shape = arrs[0].shape
+        else:
+            try:
+                shape = np.broadcast_shapes(*shapes)
+            except ValueError:
+                return None
+        if len(shape) != 1 or shape[0] == 0:
+            return None
+        par = np.repeat(self._template, shape[0], axis=1)
+        for r, a in zip(self._rows, arrs):
+            par[r] = a
+        body = par[self._rows]
+        if not np.all((body > 0) & (body < math.inf)):  # positive, finite
+            return None
+        return par
 
     def _prepare(self, names: tuple[str, ...]) -> None:
         """The packed rows of the fixed parameters (one column), as :func:`sample_batch`
@@ -1156,6 +1196,7 @@ class Sampler:
         col = _packed_rows(par0[:, :1], 1, linear=o.get("body", "linear") == "linear",
                            hunt=hunt, sensor=bool(o.get("sensor", False)))
         self._rows = [_FIELDS.index(k) for k in names]
+        # per number of sets: the step, sample count and no-stop rows
         self._rows_of: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         t = self._times
         self._D = float(t[1] - t[0]) if t.size > 1 else (
@@ -1165,6 +1206,12 @@ class Sampler:
         self._meas = (np.ascontiguousarray(np.asarray(meas, float).reshape(1, -1))
                       if self._have_meas else np.zeros((1, t.size)))
         self._names = names
+        self._flags = {"rigid": o.get("surface", "plate") == "rigid",
+                       "two_body": bool(o.get("two_body", False)),
+                       "sensor": bool(o.get("sensor", False)),
+                       "clip": o.get("damper", "clip") == "clip",
+                       "g": float(o.get("g", 9.81)),
+                       "serial_below": int(o.get("serial_below", SERIAL_BELOW))}
         self._template = col
 
 

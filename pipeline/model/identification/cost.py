@@ -61,17 +61,23 @@ class KernelCost:
     @functools.cached_property
     def _sampler(self) -> Any:
         """The exact sampler prepared for this trial (:class:`~pipeline.model.exact.
-        Sampler`: options, instants, samples and plate checked once; the same results)."""
+        Sampler`: options, instants, samples and plate checked once; the same results).
+        Its instants are the unshifted ones: each call passes this cost's ``offset``, so
+        the costs :meth:`with_offset` makes share one prepared sampler."""
         from .. import exact
 
         return exact.Sampler({"impact_velocity": self.impact_velocity, **self.surface},
-                             sample_times=np.asarray(self.sample_times, dtype=float)
-                             + self.offset, body=self.body, surface="plate",
-                             measured=self.measured, g=self.g)
+                             sample_times=np.asarray(self.sample_times, dtype=float),
+                             body=self.body, surface="plate", measured=self.measured,
+                             g=self.g)
 
     def with_offset(self, offset: float, /) -> "KernelCost":
-        """The same cost with the impact instant shifted by ``offset`` s."""
-        return dataclasses.replace(self, offset=float(offset))
+        """The same cost with the impact instant shifted by ``offset`` s (sharing this
+        cost's prepared sampler: a refinement over the offset changes it every call)."""
+        new = dataclasses.replace(self, offset=float(offset))
+        if self.exact:
+            new.__dict__["_sampler"] = self._sampler  # cached_property's own slot
+        return new
 
     def __call__(self, params: Mapping[str, np.ndarray], /) -> np.ndarray:
         """The RSS (N^2) of each parameter set, shape (n_sets,)."""
@@ -84,7 +90,7 @@ class KernelCost:
         from .. import exact
 
         if self.exact and set(params) <= set(exact.Sampler.VARYING):
-            return self._sampler(params, stop_above=stop_above).rss
+            return self._sampler(params, stop_above=stop_above, offset=self.offset).rss
         return self(params)
 
     def samples(self, params: Mapping[str, np.ndarray], /) -> np.ndarray:
@@ -102,7 +108,7 @@ class KernelCost:
         from .. import exact, kernel
 
         if self.exact and set(params) <= set(exact.Sampler.VARYING):
-            return self._sampler(params, return_samples=return_samples)
+            return self._sampler(params, return_samples=return_samples, offset=self.offset)
         st = np.asarray(self.sample_times, dtype=float) + self.offset
         n = int(np.broadcast(*[np.asarray(v) for v in params.values()]).shape[0]) \
             if params else 1
