@@ -81,6 +81,41 @@ def test_pulse_model_is_its_composition():
         assert np.all(y[t < kw["t0"]] == 0.0)
 
 
+def test_pulse_jacobian_is_scipys_forward_difference():
+    """The fit's Jacobian (shared work, one call) against scipy's own '2-point'
+    differences of pulse_model with the same relative step: the same steps (scipy's
+    rule, incl. zero values and bounds closer than a step) and the same differences,
+    free plate or not, over the fit's bounds."""
+    from scipy.optimize._numdiff import approx_derivative
+
+    from pipeline.dsp import pulse
+
+    names = ["t0", "amplitude", "freq_hz", "zeta", "plate_hz", "plate_zeta"]
+    rng = np.random.default_rng(8)
+    for case in range(120):
+        kw = dict(t0=rng.uniform(0.1, 0.101), amplitude=rng.uniform(10.0, 9000.0),
+                  freq_hz=rng.uniform(10.0, 400.0), zeta=rng.uniform(0.0, 0.95),
+                  plate_hz=rng.uniform(185.0, 3700.0), plate_zeta=rng.uniform(0.0, 0.2))
+        if case % 5 == 0:
+            kw["zeta"] = 0.0          # a zero value: scipy's sqrt(eps) step
+        free = names if case % 4 else names[:4]      # datasheet plate held fixed
+        x = np.array([kw[k] for k in free])
+        near = rng.uniform(0.0, 2e-6, x.size) * np.maximum(1.0, np.abs(x))
+        lo, hi = ((x - near, x + near[::-1]) if case % 3 == 0 else
+                  (x - np.abs(x) - 1.0, x + np.abs(x) + 1.0))
+        fixed = {k: kw[k] for k in names if k not in free}
+        t = np.arange(0.095, 0.125, 1e-3) + rng.uniform(0.0, 1e-3)
+
+        def f(v):
+            return pulse_model(t, h=1e-5, **fixed, **dict(zip(free, v)))[0]
+
+        ref = approx_derivative(f, x, rel_step=1e-6, method="2-point", bounds=(lo, hi))
+        got = pulse._pulse_jacobian(t, x, names=free, fixed=fixed, lo=lo, hi=hi, h=1e-5,
+                                    rel_step=1e-6)
+        # the same operations on the same numbers (measured: equal to the bit)
+        assert_allclose(got, ref, rtol=0, atol=1e-12 * np.max(np.abs(ref)))
+
+
 def test_pulse_fit_recovers_its_own_model_exactly():
     """Known-truth recovery: samples of the model itself, no noise."""
     t = np.arange(300) * DT

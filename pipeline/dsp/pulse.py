@@ -107,15 +107,99 @@ def pulse_model(t: np.ndarray, /, *, t0: float, amplitude: float, freq_hz: float
 def _fine(n: int, /, *, amplitude: float, freq_hz: float, zeta: float, plate_hz: float,
           plate_zeta: float, h: float) -> np.ndarray:
     """``plate_filter(kv_pulse(j h))`` for ``j < n`` (N), the pulse evaluated only up to
-    one step past its half period: its first zero lies before ``pi / wd`` for every
-    ``zeta < 1``, so :func:`kv_pulse` separates within that grid and is zero after it.
-    The fit's residual calls this ~100 times a fit; the trigonometry on the whole grid
-    was most of its time."""
+    one step past its half period (:func:`_kv_fine`). The fit's residual calls this ~100
+    times a fit; the trigonometry on the whole grid was most of its time."""
+    return plate_filter(_kv_fine(n, amplitude=amplitude, freq_hz=freq_hz, zeta=zeta, h=h),
+                        dt=h, freq_hz=plate_hz, zeta=plate_zeta)
+
+
+def _kv_fine(n: int, /, *, amplitude: float, freq_hz: float, zeta: float, h: float
+             ) -> np.ndarray:
+    """``kv_pulse(j h)`` for ``j < n`` (N): its first zero lies before ``pi / wd`` for
+    every ``zeta < 1``, so :func:`kv_pulse` separates within one step past that and is
+    zero after it."""
     wd = 2 * np.pi * freq_hz * math.sqrt(max(1.0 - zeta ** 2, 1e-12))
     m = min(n, int(math.pi / (wd * h)) + 2)
     x = np.zeros(n)
     x[:m] = kv_pulse(np.arange(m) * h, amplitude=amplitude, freq_hz=freq_hz, zeta=zeta)
-    return plate_filter(x, dt=h, freq_hz=plate_hz, zeta=plate_zeta)
+    return x
+
+
+_PULSE_NAMES = ("t0", "amplitude", "freq_hz", "zeta", "plate_hz", "plate_zeta")
+_EPS_2POINT = float(np.finfo(float).eps) ** 0.5
+
+
+def _fd_steps(x: np.ndarray, /, *, lo: np.ndarray, hi: np.ndarray, rel_step: float
+              ) -> np.ndarray:
+    """The forward-difference steps ``least_squares(..., diff_step=rel_step)`` takes at
+    ``x`` within the bounds: scipy's ``'2-point'`` rule (``rel_step * |x|``, where that
+    is no step ``sqrt(eps) * max(1, |x|)``; backward where a forward step leaves the box;
+    the longer side's distance where neither fits)."""
+    sign = np.where(x >= 0, 1.0, -1.0)
+    step = rel_step * sign * np.abs(x)
+    step = np.where((x + step) - x == 0, _EPS_2POINT * sign * np.maximum(1.0, np.abs(x)),
+                    step)
+    lower, upper = x - lo, hi - x
+    fits = np.abs(step) <= np.maximum(lower, upper)
+    leaves = ((x + step) < lo) | ((x + step) > hi)
+    step = np.where(leaves & fits, -step, step)
+    return np.where(fits, step, np.where(upper >= lower, upper, -lower))
+
+
+def _pulse_jacobian(t: np.ndarray, x: np.ndarray, /, *, names: list[str],
+                    fixed: dict[str, float], lo: np.ndarray, hi: np.ndarray, h: float,
+                    rel_step: float) -> np.ndarray:
+    """Forward-difference Jacobian of :func:`pulse_model` at ``t`` in the free parameters
+    ``names`` (values ``x``), ``(t.size, len(names))``: the differences
+    ``least_squares`` takes one evaluation at a time (steps: :func:`_fd_steps`), with
+    what they share computed once.
+
+    A step in ``t0`` moves the samples along the same fine curve; a step in the plate's
+    parameters filters the same pulse; a step in the body's parameters filters its pulse
+    through the same plate (one :func:`scipy.signal.lfilter` call for those rows). Each
+    column is therefore the very difference of two :func:`pulse_model` values (the grid
+    is long enough for the earliest onset: a longer grid changes no value at ``t``, the
+    filter being causal)."""
+    step = _fd_steps(x, lo=lo, hi=hi, rel_step=rel_step)
+    base = dict(fixed)
+    base.update(zip(names, map(float, x)))
+    moved = []
+    for j, nm in enumerate(names):
+        p = dict(base)
+        p[nm] = float(x[j] + step[j])
+        moved.append(p)
+    t_max = float(np.max(t))
+    n = max(int(math.ceil((max(t_max - p["t0"], 10 * h) + 2 * h) / h))
+            for p in [base] + moved)
+    tf = np.arange(n) * h
+    body = ("amplitude", "freq_hz", "zeta")
+
+    def kv(p: dict[str, float]) -> np.ndarray:
+        return _kv_fine(n, amplitude=p["amplitude"], freq_hz=p["freq_hz"], zeta=p["zeta"],
+                        h=h)
+
+    def filt(x_: np.ndarray, p: dict[str, float]) -> np.ndarray:
+        return plate_filter(x_, dt=h, freq_hz=p["plate_hz"], zeta=p["plate_zeta"])
+
+    x0 = kv(base)
+    same_plate = [j for j, nm in enumerate(names) if nm in body]
+    rows = filt(np.vstack([x0] + [kv(moved[j]) for j in same_plate]), base)
+    fine = {j: rows[i + 1] for i, j in enumerate(same_plate)}
+    for j, nm in enumerate(names):
+        if nm in ("plate_hz", "plate_zeta"):
+            fine[j] = filt(x0, moved[j])
+        elif nm == "t0":
+            fine[j] = rows[0]
+
+    def at(fp: np.ndarray, t0: float) -> np.ndarray:
+        return np.interp(t - t0, tf, fp, left=0.0, right=fp[-1])
+
+    f0 = at(rows[0], base["t0"])
+    J = np.empty((t.size, len(names)))
+    for j in range(len(names)):
+        dx = (x[j] + step[j]) - x[j]
+        J[:, j] = (at(fine[j], moved[j]["t0"]) - f0) / dx
+    return J
 
 
 def fit_pulse(time: np.ndarray, force: np.ndarray, /, *, phases: Phases, level: float,
@@ -199,6 +283,11 @@ def fit_pulse(time: np.ndarray, force: np.ndarray, /, *, phases: Phases, level: 
     scale = np.array([{"t0": dt, "amplitude": max(phases.FB, 1.0), "freq_hz": 1.0 / T,
                        "zeta": 0.1, "plate_hz": plate_hz, "plate_zeta": 0.01}[n]
                       for n in names])
+    def jac(x: np.ndarray) -> np.ndarray:
+        # the forward differences (relative step 1e-6), what they share computed once
+        return _pulse_jacobian(tt, x, names=names, fixed=fixed, lo=lo_a, hi=hi_a, h=h,
+                               rel_step=1e-6)
+
     best = None
     # a few starts: the cost has local minima in (t0, frequency); where the plate may be
     # much stiffer than the datasheet, also from a stiff plate (the other minimum)
@@ -212,9 +301,8 @@ def fit_pulse(time: np.ndarray, force: np.ndarray, /, *, phases: Phases, level: 
                          "plate_zeta": max(plate_zeta, 1e-3)}
                 x0 = np.clip([start[n] for n in names], lo_a + 1e-9 * scale,
                              hi_a - 1e-9 * scale)
-                res = optimize.least_squares(lambda x: model(x) - yy, x0,
-                                             bounds=(lo_a, hi_a), x_scale=scale,
-                                             diff_step=1e-6)
+                res = optimize.least_squares(lambda x: model(x) - yy, x0, jac=jac,
+                                             bounds=(lo_a, hi_a), x_scale=scale)
                 if best is None or res.cost < best.cost:
                     best = res
     x = best.x
