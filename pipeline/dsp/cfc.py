@@ -60,7 +60,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
 from ..errors import InputError
 
@@ -231,6 +230,8 @@ def cfc_filter(x: np.ndarray, /, *, rate_hz: float, cfc: int, axis: int = -1,
     if not np.all(np.isfinite(arr)):
         raise InputError(f"{int(np.sum(~np.isfinite(arr)))} non-finite samples: fill or cut "
                          "them before filtering", field="x")
+    from scipy import signal  # here: its import is ~1 s of every stage's start
+
     return signal.filtfilt(b, a, arr, axis=axis, padtype=None)
 
 
@@ -246,6 +247,8 @@ def response_db(cfc: int, /, *, rate_hz: float, freqs_hz: np.ndarray,
     InputError
         As :func:`coefficients`.
     """
+    from scipy import signal
+
     b, a = coefficients(cfc, rate_hz=rate_hz, standard=standard)
     _, h = signal.freqz(b, a, worN=np.asarray(freqs_hz, dtype=float), fs=rate_hz)
     with np.errstate(divide="ignore"):

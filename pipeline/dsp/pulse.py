@@ -29,7 +29,7 @@ import math
 from typing import Any
 
 import numpy as np
-from scipy import optimize, signal as sps
+from scipy import optimize
 
 from .onset import foot_span
 from .peaks import PeakEstimate
@@ -81,6 +81,8 @@ def plate_filter(force: np.ndarray, /, *, dt: float, freq_hz: float, zeta: float
     K = 2.0 / dt  # s -> K (1 - 1/z) / (1 + 1/z)
     b = [b1 * K + b0, 2 * b0, b0 - b1 * K]
     a = [K * K + a1 * K + a0, 2 * a0 - 2 * K * K, K * K - a1 * K + a0]
+    from scipy import signal as sps  # here: its import is ~1 s of every stage's start
+
     return sps.lfilter(b, a, force)
 
 

@@ -68,7 +68,6 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
-from scipy import signal
 
 from ..config import IdentifyConfig
 from ..errors import ModelError
@@ -429,6 +428,8 @@ def _impulses(P: np.ndarray, surface: Surface, h: float, stride: int
     if surface.rigid:
         return trap, trap, np.zeros(m), np.zeros(m)
     k, c, mf = surface.stiffness_n_m, surface.damping_n_s_m, surface.mass_kg
+    from scipy import signal  # here: its import is ~1 s of every stage's start
+
     v = signal.lfilter([2.0 / h, -2.0 / h], [k + 2.0 * c / h, k - 2.0 * c / h], P, axis=1)
     v_end = v[:, -1]
     return mf * v[:, ::stride] + trap, trap, (P[:, -1] - c * v_end) / k, v_end
