@@ -130,6 +130,43 @@ def test_save_writes_png_at_150_dpi_or_more_and_an_svg_beside_it(tmp_path):
     assert not (tmp_path / "z.svg").exists()
 
 
+
+@pytest.mark.parametrize("layout", ["constrained", "tight_once", None])
+def test_save_lays_out_once_and_draws_what_a_tight_savefig_draws(tmp_path, monkeypatch,
+                                                                  layout):
+    # save lays the figure out once (at the PNG's dpi) and writes both files with that
+    # layout and its tight box: the PNG is the one savefig(bbox_inches="tight") writes,
+    # pixel for pixel, with a layout engine and a colorbar too
+    plt = plotting.pyplot()
+
+    def make():
+        fig, axs = plt.subplots(1, 2, figsize=(6, 3),
+                                layout="constrained" if layout == "constrained" else None)
+        im = axs[0].imshow(np.arange(12.0).reshape(3, 4))
+        fig.colorbar(im, ax=axs[0], label="IPE (%)")
+        axs[1].plot([0, 1], [2, 3])
+        axs[1].set_xlabel("human natural frequency (Hz)")
+        if layout == "tight_once":
+            fig.tight_layout()
+        return fig
+
+    import matplotlib.layout_engine as le
+
+    ref = make()
+    ref.savefig(tmp_path / "ref.png", dpi=150, bbox_inches="tight", pad_inches=0.1)
+    plt.close(ref)
+    runs = []
+    execute = le.ConstrainedLayoutEngine.execute
+    monkeypatch.setattr(le.ConstrainedLayoutEngine, "execute",
+                        lambda self, fig: runs.append(1) or execute(self, fig))
+    p = plotting.save(make(), tmp_path / "new.png")
+    assert len(runs) == (1 if layout == "constrained" else 0)   # once, for both files
+    with Image.open(tmp_path / "ref.png") as a, Image.open(p) as b:
+        assert a.size == b.size
+        assert np.array_equal(np.asarray(a.convert("RGB")), np.asarray(b.convert("RGB")))
+    root = assert_png_and_svg(p)
+    assert "human natural frequency (Hz)" in "".join(root.itertext())
+
 def test_png_bytes_has_at_least_150_dpi():
     import io
 

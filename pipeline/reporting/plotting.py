@@ -81,17 +81,40 @@ def save(fig: Any, path: str | Path, /, *, dpi: float = DPI) -> Path:
     plt = pyplot()
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
+        bbox = _laid_out(fig, dpi=resolution(dpi))
         # both written to temporaries first: a failure in either leaves neither half-written
         with atomic_path(vector_path(path), suffix=VECTOR_SUFFIX) as tmp_svg, \
                 atomic_path(path, suffix=".png") as tmp_png:
-            fig.savefig(tmp_png, format="png", dpi=resolution(dpi), bbox_inches="tight",
-                        pad_inches=0.1)
+            fig.savefig(tmp_png, format="png", dpi=resolution(dpi), bbox_inches=bbox)
             with plt.rc_context(_SVG_RC):
-                fig.savefig(tmp_svg, format="svg", bbox_inches="tight", pad_inches=0.1,
-                            metadata={"Date": None})
+                fig.savefig(tmp_svg, format="svg", bbox_inches=bbox, metadata={"Date": None})
     finally:
         plt.close(fig)
     return path
+
+
+def _laid_out(fig: Any, /, *, dpi: int) -> Any:
+    """Lay ``fig`` out once at the PNG's ``dpi`` and return its tight bounding box
+    (inches, padded by 0.1): both files are then drawn with that layout and box.
+
+    ``bbox_inches="tight"`` and a layout engine made each ``savefig`` draw the figure
+    twice and lay it out each time (four layouts for a PNG and its SVG, most of the
+    figures' time); the SVG now has the PNG's very layout."""
+    fig.set_dpi(dpi)
+    fig.draw_without_rendering()           # runs the layout engine, if any
+    # keep that layout for both files: no engine (None, not "none", whose placeholder
+    # would still make savefig lay the figure out again)
+    with _rc_no_autolayout():
+        fig.set_layout_engine(None)
+    return fig.get_tightbbox(fig.canvas.get_renderer()).padded(0.1)
+
+
+def _rc_no_autolayout() -> Any:
+    """rcParams under which ``set_layout_engine(None)`` removes the engine."""
+    import matplotlib
+
+    return matplotlib.rc_context({"figure.autolayout": False,
+                                  "figure.constrained_layout.use": False})
 
 
 def png_bytes(fig: Any, /, *, dpi: float = DPI) -> bytes:
