@@ -14,7 +14,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from ..errors import InputError
 
@@ -40,6 +39,8 @@ def resample_at(time: np.ndarray, force: np.ndarray, /, *, at: np.ndarray,
     at = np.asarray(at, dtype=float)
     outside = (at < t[0]) | (at > t[-1])
     if method == "cubic":
+        from scipy.interpolate import CubicSpline  # here: ~0.4 s of every stage's start
+
         out = CubicSpline(t, y)(at)
     elif method == "linear":
         out = np.interp(at, t, y)
