@@ -246,15 +246,22 @@ def test_one_plate_batch_equals_sets_alone():
         assert_allclose(both, alone, rtol=0, atol=0)
 
 
-def test_sampler_equals_sample_batch_and_refuses_alike():
-    # the prepared quick path (exact.Sampler) runs the same batch as sample_batch
-    P = _paper_sets(40, seed=13, bilinear=True)
+def _bilinear_sampler(n_sets: int, seed: int):
+    """A bilinear sampler on one plate and drop with paper-range bodies: (sampler, plate,
+    body, instants, measured)."""
+    P = _paper_sets(n_sets, seed=seed, bilinear=True)
     plate = {k: v for k, v in _plate(mf=15.0, ff=370.0, zf=0.01, h=0.5).items()
              if k.startswith("surface_") or k == "impact_velocity"}
     body = {k: P[k] for k in exact.Sampler.VARYING}
     t = T[T >= 0]
     meas = np.linspace(0.0, 300.0, t.size)
-    s = exact.Sampler(plate, sample_times=t, body="bilinear", measured=meas)
+    return exact.Sampler(plate, sample_times=t, body="bilinear", measured=meas), plate, \
+        body, t, meas
+
+
+def test_sampler_equals_sample_batch_and_refuses_alike():
+    # the prepared quick path (exact.Sampler) runs the same batch as sample_batch
+    s, plate, body, t, meas = _bilinear_sampler(40, seed=13)
     for lo, hi in ((0, 1), (1, 17), (17, 40)):   # the first call checks, the rest reuse
         part = {k: v[lo:hi] for k, v in body.items()}
         got = s(part, return_samples=True)
@@ -272,13 +279,7 @@ def test_sampler_offset_equals_shifted_instants():
     # first instants may then fall before contact: the tared plate at rest). Equal to
     # rounding: the quick path steps by the unshifted instants' spacing, sample_batch by
     # the shifted ones' (an ulp apart)
-    P = _paper_sets(12, seed=15, bilinear=True)
-    plate = {k: v for k, v in _plate(mf=15.0, ff=370.0, zf=0.01, h=0.5).items()
-             if k.startswith("surface_") or k == "impact_velocity"}
-    body = {k: P[k] for k in exact.Sampler.VARYING}
-    t = T[T >= 0]
-    meas = np.linspace(0.0, 300.0, t.size)
-    s = exact.Sampler(plate, sample_times=t, body="bilinear", measured=meas)
+    s, plate, body, t, meas = _bilinear_sampler(12, seed=15)
     for offset in (0.0, 3.7e-4, -1.3e-3):    # the first call (offset 0) prepares
         got = s(body, return_samples=True, offset=offset)
         ref = exact.sample_batch({**plate, **body}, sample_times=t + offset,
