@@ -265,3 +265,59 @@ def test_cost_with_offset_shares_the_sampler_and_equals_shifted_instants():
         fresh = dataclasses.replace(base, sample_times=t + off)
         assert_allclose(shifted(body), fresh(body), rtol=1e-13, atol=0)
         assert_allclose(shifted.samples(body), fresh.samples(body), rtol=1e-13, atol=1e-12)
+
+
+def test_rss_across_equals_each_costs_own_call():
+    # several trials (lengths, heights) in one kernel call: each set's RSS is the one its
+    # own cost computes, to the bit; mixed costs are refused
+    plate = {"surface_mass": 15.0, "surface_stiffness": 8.0e7, "surface_damping": 1.5e4}
+    rng = np.random.default_rng(3)
+    costs = []
+    for k, v in ((20, 4.4), (26, 3.1), (17, 5.2)):
+        t = np.arange(k) * 1e-3 + rng.uniform(0.0, 1e-3)
+        costs.append(ident.KernelCost(body="bilinear", surface=plate, impact_velocity=v,
+                                      dt=1e-5, coupling="monolithic", sample_times=t,
+                                      measured=rng.uniform(0.0, 400.0, k), offset=0.0,
+                                      g=9.81, exact=True))
+    n = 40
+    which = rng.integers(0, 3, n)
+    body = {"mass": rng.uniform(0.1, 0.3, n), "stiffness": rng.uniform(5e4, 3e5, n),
+            "damping": rng.uniform(20.0, 200.0, n), "x_bl": rng.uniform(0.002, 0.02, n),
+            "v_bl": rng.uniform(0.5, 4.0, n), "alpha_k": rng.uniform(0.3, 4.0, n),
+            "alpha_c": rng.uniform(0.3, 4.0, n)}
+    got = ident.rss_across(costs)(which, body)
+    own = np.array([costs[i]({k: v[j:j + 1] for k, v in body.items()})[0]
+                    for j, i in enumerate(which)])
+    assert np.array_equal(got, own)
+    with pytest.raises(ModelError, match="exact, unshifted costs; cost 1 is exact=True, "
+                                         "offset=0.001 s"):
+        ident.rss_across([costs[0], costs[1].with_offset(1e-3)])
+    other = dataclasses.replace(costs[2], body="linear")
+    with pytest.raises(ModelError, match="one body, plate and g; cost 1 has 'linear'"):
+        ident.rss_across([costs[0], other])
+
+
+def test_refine_each_side_by_side_equals_refining_alone():
+    # exact costs: the searches run in lockstep on one kernel call a round; each result is
+    # the one refine() gives on its own cost (same start for all, as predict refines its
+    # repetitions from the joint optimum)
+    plate = {"surface_mass": 15.0, "surface_stiffness": 8.0e7, "surface_damping": 1.5e4}
+    rng = np.random.default_rng(4)
+    sp = lin_space()
+    truth = sp.to_kernel(np.array([[0.45, 85.0, 0.18]]))
+    costs = []
+    for k, v in ((20, 4.4), (24, 3.1), (18, 5.2)):
+        t = np.arange(k) * 1e-3 + rng.uniform(0.0, 1e-3)
+        c = ident.KernelCost(body="linear", surface=plate, impact_velocity=v, dt=1e-5,
+                             coupling="monolithic", sample_times=t, measured=np.zeros(k),
+                             offset=0.0, g=9.81, exact=True)
+        clean = c.samples(truth)[0]
+        costs.append(dataclasses.replace(c, measured=clean + rng.normal(0, 0.3, k)))
+    x0 = np.array([0.5, 80.0, 0.2])
+    got = ident.refine_each(sp, [x0] * 3, costs)
+    for g, c in zip(got, costs):
+        ref = ident.refine(sp, x0, ident.scalar_cost(c, sp, with_offset=False))
+        assert np.array_equal(g.x, ref.x)
+        assert (g.cost, g.n_evaluations, g.success) == (ref.cost, ref.n_evaluations,
+                                                       ref.success)
+        assert_allclose(g.x, [0.45, 85.0, 0.18], rtol=0.05)   # and it finds the drop

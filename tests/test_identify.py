@@ -174,6 +174,34 @@ def test_bilinear_recovers_known_truth(tmp_path):
     assert s["uncertainty"]["n_repetitions"] == 2
 
 
+@pytest.mark.parametrize("model", ["linear", "bilinear"])
+def test_repetitions_refined_side_by_side_equal_one_at_a_time(tmp_path, model):
+    # in this process the repetitions' refinements run side by side (one kernel call a
+    # round); a mapper that is not this process's refines each in its unit: same results
+    path = tmp_path / "r.h5"
+    data.make_archive(path, body=BIL_TRUTH if model == "bilinear" else LIN_TRUTH, reps=4,
+                      tests=("T02",), seed=5)
+    cfg = IdentifyConfig(mass_range_frac=(0.3, 0.6), freq_range_hz=(60.0, 110.0),
+                         zeta_range=(0.05, 0.35), bilinear_restarts=2, bilinear_popsize=8,
+                         bilinear_maxiter=40, rep_bilinear_popsize=5, rep_bilinear_maxiter=8,
+                         rep_mass_step_frac=0.05, rep_freq_step_hz=5.0, rep_zeta_step=0.05,
+                         posterior=False)
+    if model == "bilinear":
+        idm.run(path, config=cfg, model="linear")
+    with arc.open_read(path) as f:
+        prob = idm.load_problem(f, config=cfg, model=model)
+    together = ident.identify_problem(prob, config=cfg, model=model)
+    one_by_one = ident.identify_problem(prob, config=cfg, model=model,
+                                        mapper=lambda fn, items: [fn(i) for i in items])
+    a, b = together["repetitions"], one_by_one["repetitions"]
+    assert len(a["trials"]) == 4 and a["trials"] == b["trials"]
+    assert_array_equal(a["x"], b["x"])
+    assert_array_equal(a["cost"], b["cost"])
+    assert_array_equal(a["cost_at_representative_optimum"],
+                       b["cost_at_representative_optimum"])
+    assert together["parameters"] == one_by_one["parameters"]
+
+
 def test_distributed_search_is_identical_on_loopback(tmp_path):
     from distributed import LocalCluster
 

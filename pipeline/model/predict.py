@@ -74,7 +74,7 @@ from ..errors import ModelError
 from . import kernel
 from .identification import (DE_TOL, KernelCost, MeasuredTrial, ParameterSpace, cost_for,
                              grid_search, linear_axes, make_body, make_plate,
-                             population_search, refine, relative_maxima, scalar_cost,
+                             population_search, refine, refine_each, relative_maxima,
                              space_of)
 from .injury import HIC15_S, HIC36_S, hic_from_integral
 from .surfaces import NAMED, SDOFSurface
@@ -755,12 +755,9 @@ def identify_joint(fit: Sequence[MeasuredTrial], repetitions: Sequence[MeasuredT
             if best is None or pol.cost < best.cost:
                 best = pol
         x, cost = best.x, best.cost
-    reps_x, reps_cost = [], []
-    for t in repetitions:
-        one = cost_for(t, body=model, surface=surface, config=c)
-        r = refine(space, x, scalar_cost(one, space, with_offset=False))
-        reps_x.append(r.x)
-        reps_cost.append(r.cost)
+    done = refine_each(space, [x] * len(repetitions),
+                       [cost_for(t, body=model, surface=surface, config=c) for t in repetitions])
+    reps_x, reps_cost = [r.x for r in done], [r.cost for r in done]
     return {"model": model, "names": list(space.names), "x": np.asarray(x, float),
             "cost": float(cost), "x_max": float(x_max), "v_max": float(v_max),
             "space": space, "repetitions": {"trials": [t.trial_id for t in repetitions],

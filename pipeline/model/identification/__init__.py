@@ -6,7 +6,10 @@ Modules, by topic:
 * :mod:`.search`: the exhaustive grid, the population (global) search, the local
   refinement (mapped in this process by default: :data:`pipeline.parallel.INPROCESS`);
 * :mod:`.cost`: eq. 7 on the batched kernel (:class:`KernelCost`), on already tared
-  measured samples (the tare is the archive view's);
+  measured samples (the tare is the archive view's), and across trials in one call
+  (:func:`rss_across`);
+* :mod:`.lockstep`: many refinements side by side (:func:`refine_together`: the
+  repetitions' searches, one kernel call a round);
 * :mod:`.uncertainty`: the spread of repetitions and a local (Hessian) covariance;
 * :mod:`.posterior`: the MCMC posterior (emcee) on the identification trial, its
   intervals and not-identifiable flags;
@@ -21,14 +24,15 @@ them. Every public name is importable from this package.
 
 from __future__ import annotations
 
-from .cost import KernelCost, scalar_cost
+from .cost import KernelCost, rss_across, scalar_cost
+from .lockstep import refine_together
 from .problem import (CURVE_STEP_S, DE_TOL, MODELS, SIM_DURATION_S, BilinearRepetition,
                       LinearRepetition, MeasuredTrial, Polish, Problem, call, cost_for,
                       fitted_curve, identify_problem, linear_axes, make_body, make_plate,
-                      refine_both, relative_maxima)
+                      refine_both, refine_each, refine_repetitions, relative_maxima)
 from .search import (Evaluator, GridChunk, GridResult, Mapper, PopulationRun, RefineResult,
-                     chunk_bounds, grid_points, grid_search, population_search,
-                     refine)
+                     chunk_bounds, grid_points, grid_search, initial_simplex,
+                     population_search, refine)
 from .space import (AT_BOUND_FRAC, BILINEAR_NAMES, LINEAR_NAMES, ParameterSpace, at_bounds,
                     bilinear_space, grid_axis, linear_space, modal_to_physical, space_of)
 from .posterior import (NOT_IDENTIFIABLE_FRAC, intervals, likelihood_sd,
@@ -43,7 +47,7 @@ __all__ = [
     "bilinear_space", "space_of", "grid_axis", "at_bounds", "AT_BOUND_FRAC",
     # search
     "Evaluator", "Mapper", "chunk_bounds", "grid_points", "GridChunk",
-    "GridResult", "grid_search", "RefineResult", "refine", "PopulationRun",
+    "GridResult", "grid_search", "RefineResult", "refine", "initial_simplex", "PopulationRun",
     "population_search",
     # uncertainty
     "spread", "local_curvature",
@@ -51,10 +55,13 @@ __all__ = [
     "NOT_IDENTIFIABLE_FRAC", "likelihood_sd", "start_scale", "sample_posterior",
     "intervals", "parameter_posterior",
     # cost
-    "KernelCost", "scalar_cost",
+    "KernelCost", "scalar_cost", "rss_across",
+    # lockstep
+    "refine_together",
     # problem
     "MODELS", "DE_TOL", "SIM_DURATION_S", "CURVE_STEP_S", "MeasuredTrial", "Problem",
     "cost_for", "linear_axes", "refine_both", "LinearRepetition", "BilinearRepetition",
+    "refine_each", "refine_repetitions",
     "Polish", "call", "make_body", "make_plate", "relative_maxima", "fitted_curve",
     "identify_problem",
     # validation

@@ -9,10 +9,11 @@ from __future__ import annotations
 import dataclasses
 import functools
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from ...errors import ModelError
 from .space import ParameterSpace
 
 
@@ -135,5 +136,56 @@ def scalar_cost(cost: KernelCost, space: ParameterSpace, /, *,
     def f(x: np.ndarray) -> float:
         c = cost.with_offset(float(x[nd])) if with_offset else cost
         return float(c(space.to_kernel(np.asarray(x[:nd])[None, :]))[0])
+
+    return f
+
+
+def rss_across(costs: Sequence[KernelCost], /) -> Callable[[np.ndarray, Mapping[str, np.ndarray]],
+                                                            np.ndarray]:
+    """``f(which, params) -> rss``: set ``j`` of ``params`` (body parameters, SI arrays)
+    on the trial of ``costs[which[j]]``, every set in one exact kernel call (N^2).
+
+    The costs must share the body, plate and g, be exact and unshifted: the sets are then
+    the very simulations each cost's own call runs (the kernel treats every set alone;
+    a trial's instants are padded to the longest and sampled only up to its own length),
+    so each value equals that cost's. For the refinements run side by side
+    (:func:`~.lockstep.refine_together`).
+
+    Raises
+    ------
+    ModelError
+        If the costs differ in any of those, or one is not exact or is shifted.
+    """
+    from .. import exact
+
+    if not costs:
+        raise ModelError("rss_across needs at least one cost", field="costs")
+    c0 = costs[0]
+    for i, c in enumerate(costs):
+        if not c.exact or c.offset != 0.0:
+            raise ModelError(f"rss_across needs exact, unshifted costs; cost {i} is "
+                             f"exact={c.exact}, offset={c.offset} s", field="costs")
+        if (c.body, dict(c.surface), c.g) != (c0.body, dict(c0.surface), c0.g):
+            raise ModelError(f"rss_across needs one body, plate and g; cost {i} has "
+                             f"{c.body!r}, {dict(c.surface)}, g={c.g} against {c0.body!r}, "
+                             f"{dict(c0.surface)}, g={c0.g}", field="costs")
+    times = [np.asarray(c.sample_times, dtype=float) for c in costs]
+    K = max(t.size for t in times)
+    rows = np.empty((len(costs), K))
+    meas = np.zeros((len(costs), K))
+    nk = np.array([t.size for t in times], np.int64)
+    for i, (t, c) in enumerate(zip(times, costs)):
+        # padded evenly (the sampler's check); the kernel stops at the trial's own length
+        step = t[1] - t[0] if t.size > 1 else 1e-3
+        rows[i] = np.concatenate([t, t[-1] + step * np.arange(1, K - t.size + 1)])
+        meas[i, :t.size] = np.asarray(c.measured, dtype=float)
+    v0 = np.array([c.impact_velocity for c in costs])
+
+    def f(which: np.ndarray, params: Mapping[str, np.ndarray]) -> np.ndarray:
+        w = np.asarray(which, np.int64)
+        p = {**params, "impact_velocity": v0[w],
+             **{k: np.full(w.size, float(v)) for k, v in c0.surface.items()}}
+        return exact.sample_batch(p, sample_times=rows[w], measured=meas[w], n_valid=nk[w],
+                                  body=c0.body, surface="plate", g=c0.g).rss
 
     return f

@@ -28,17 +28,19 @@ through the mapper, so any scheduler gives the same result.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time as _time
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from ...config import IdentifyConfig
 from ...errors import ModelError
 from ...parallel import INPROCESS
-from .cost import KernelCost, scalar_cost
+from .cost import KernelCost, rss_across, scalar_cost
+from .lockstep import refine_together
 from .posterior import parameter_posterior
 from .search import (Mapper, OnProgress, PopulationRun, RefineResult, distinct_best,
                      grid_search, map_progress, population_search, refine)
@@ -153,7 +155,8 @@ class LinearRepetition:
 
     The grid does not depend on the representative's optimum: the start is independent.
     ``reference`` (the representative's optimum) is only evaluated on this repetition's
-    data (``cost_at_reference``), never searched from.
+    data (``cost_at_reference``), never searched from. With ``refine=False`` the unit
+    stops after the grid (``start``: its optimum), for :func:`refine_repetitions`.
     """
 
     trial: MeasuredTrial
@@ -161,16 +164,20 @@ class LinearRepetition:
     dummy_mass: float
     config: IdentifyConfig
     reference: tuple[float, ...] = ()
+    refine: bool = True
+
+    def space_and_cost(self) -> tuple[ParameterSpace, KernelCost]:
+        return (space_of(self.config, "linear", dummy_mass=self.dummy_mass),
+                cost_for(self.trial, body="linear", surface=self.surface,
+                         config=self.config))
 
     def __call__(self) -> dict[str, Any]:
         c = self.config
-        space = space_of(c, "linear", dummy_mass=self.dummy_mass)
-        cost = cost_for(self.trial, body="linear", surface=self.surface, config=c)
+        space, cost = self.space_and_cost()
         g = grid_search(space, linear_axes(c, coarse=True), cost, chunk=c.chunk_size)
-        r = refine(space, g.best_x, scalar_cost(cost, space, with_offset=False))
-        return {"trial": self.trial.trial_id, "x": r.x, "cost": r.cost,
-                "grid_cost": g.best_cost,
-                "cost_at_reference": _cost_at(cost, space, self.reference)}
+        start = {"trial": self.trial.trial_id, "start": g.best_x, "grid_cost": g.best_cost,
+                 "cost_at_reference": _cost_at(cost, space, self.reference)}
+        return _refined(start, space, cost) if self.refine else start
 
 
 @dataclass(frozen=True)
@@ -181,7 +188,8 @@ class BilinearRepetition:
     never seeded with the representative's optimum, so that repetitions landing apart in
     a flat valley show as a spread. ``reference`` (the representative's optimum) is only
     evaluated on this repetition's data (``cost_at_reference``): a repetition whose own
-    optimum costs more than that was not searched to its minimum.
+    optimum costs more than that was not searched to its minimum. With ``refine=False``
+    the unit stops after the population, for :func:`refine_repetitions`.
     """
 
     trial: MeasuredTrial
@@ -190,17 +198,64 @@ class BilinearRepetition:
     config: IdentifyConfig
     seed: int
     reference: tuple[float, ...] = ()
+    refine: bool = True
+
+    def space_and_cost(self) -> tuple[ParameterSpace, KernelCost]:
+        return self.space, cost_for(self.trial, body="bilinear", surface=self.surface,
+                                    config=self.config)
 
     def __call__(self) -> dict[str, Any]:
         c = self.config
-        cost = cost_for(self.trial, body="bilinear", surface=self.surface, config=c)
-        runs = population_search(self.space, cost, seeds=[self.seed],
+        space, cost = self.space_and_cost()
+        runs = population_search(space, cost, seeds=[self.seed],
                                  popsize=c.rep_bilinear_popsize,
                                  maxiter=c.rep_bilinear_maxiter, tol=DE_TOL)
-        r = refine(self.space, runs[0]["x"], scalar_cost(cost, self.space, with_offset=False))
-        return {"trial": self.trial.trial_id, "x": r.x, "cost": r.cost,
-                "population_cost": runs[0]["cost"],
-                "cost_at_reference": _cost_at(cost, self.space, self.reference)}
+        start = {"trial": self.trial.trial_id, "start": runs[0]["x"],
+                 "population_cost": runs[0]["cost"],
+                 "cost_at_reference": _cost_at(cost, space, self.reference)}
+        return _refined(start, space, cost) if self.refine else start
+
+
+Repetition = LinearRepetition | BilinearRepetition
+
+
+def _refined(start: dict[str, Any], space: ParameterSpace, cost: KernelCost, /,
+             r: RefineResult | None = None) -> dict[str, Any]:
+    """A repetition's result: its start refined (``r``, or :func:`refine` here)."""
+    if r is None:
+        r = refine(space, start["start"], scalar_cost(cost, space, with_offset=False))
+    out = {k: v for k, v in start.items() if k != "start"}
+    out.update(x=r.x, cost=r.cost)
+    return out
+
+
+def refine_each(space: ParameterSpace, starts: Sequence[np.ndarray],
+                costs: Sequence[KernelCost], /) -> list[RefineResult]:
+    """:func:`refine` of ``starts[i]`` on ``costs[i]`` (each search on its own trial).
+
+    When every cost is exact and unshifted the searches run side by side
+    (:func:`~.lockstep.refine_together` on :func:`~.cost.rss_across`: one kernel call a
+    round instead of one a step); the results are the ones refining one at a time gives
+    (same values, same steps)."""
+    if costs and all(cst.exact and cst.offset == 0.0 for cst in costs):
+        across = rss_across(costs)
+        return refine_together(space, starts,
+                               lambda which, X: across(which, space.to_kernel(X)))
+    return [refine(space, x0, scalar_cost(cst, space, with_offset=False))
+            for x0, cst in zip(starts, costs)]
+
+
+def refine_repetitions(tasks: Sequence[Repetition], starts: Sequence[dict[str, Any]], /
+                       ) -> list[dict[str, Any]]:
+    """The repetitions' refinements (:func:`refine_each`) from the ``starts`` their units
+    returned with ``refine=False``: the results the units return refining alone."""
+    pairs = [t.space_and_cost() for t in tasks]
+    if not pairs:
+        return []
+    space = pairs[0][0]          # every repetition's: one config, one dummy
+    costs = [cst for _, cst in pairs]
+    done = refine_each(space, [s["start"] for s in starts], costs)
+    return [_refined(s, space, cst, r) for s, cst, r in zip(starts, costs, done)]
 
 
 def _cost_at(cost: KernelCost, space: ParameterSpace, x: tuple[float, ...], /) -> float:
@@ -531,8 +586,15 @@ def identify_problem(problem: Problem, /, *, config: IdentifyConfig, model: str,
         else:
             tasks = [BilinearRepetition(t, dict(problem.surface), space, c, c.seed + 1000 + i,
                                         ref) for i, t in enumerate(problem.repetitions)]
+        # in this process (and exact), the refinements run side by side after the units'
+        # grids or populations: the same results, far fewer kernel calls
+        together = c.exact_cost and getattr(mapper, "kind", None) == "inprocess"
+        if together:
+            tasks = [dataclasses.replace(t, refine=False) for t in tasks]
         reps = map_progress(mapper, call, tasks, on_progress=on_progress, done=done,
                             total=total)
+        if together:
+            reps = refine_repetitions(tasks, reps)
         xs = np.array([r["x"] for r in reps])
         costs = np.array([r["cost"] for r in reps])
         at_ref = np.array([r["cost_at_reference"] for r in reps])

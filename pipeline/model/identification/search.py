@@ -272,6 +272,15 @@ class RefineResult:
     offset: float = 0.0
 
 
+def initial_simplex(u0: np.ndarray, /) -> np.ndarray:
+    """The refinement's first simplex around ``u0`` (coordinates scaled to [0, 1]): a step
+    of 5 % of each range, inwards near the upper end; it keeps the search local to the
+    grid cell."""
+    return np.vstack([u0] + [np.clip(u0 + 0.05 * np.eye(len(u0))[i] *
+                                     (1 if u0[i] < 0.95 else -1), 0, 1)
+                             for i in range(len(u0))])
+
+
 def refine(space: ParameterSpace, x0: np.ndarray, cost: Callable[[np.ndarray], float], /,
            *, xatol: float = 1e-5, frtol: float = 1e-9, maxiter: int = 4000,
            extra_bounds: Sequence[tuple[float, float]] = (),
@@ -320,14 +329,10 @@ def refine(space: ParameterSpace, x0: np.ndarray, cost: Callable[[np.ndarray], f
 
     u0 = np.clip((start - lo) / span, 0.0, 1.0)
     f0 = scaled_cost(u0)
-    # An initial simplex of 5 % of each range keeps the search local to the grid cell.
-    simplex = np.vstack([u0] + [np.clip(u0 + 0.05 * np.eye(len(u0))[i] *
-                                        (1 if u0[i] < 0.95 else -1), 0, 1)
-                                for i in range(len(u0))])
     res = minimize(scaled_cost, u0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * len(u0),
                    options={"xatol": xatol, "fatol": max(frtol * abs(f0), 1e-300),
                             "maxiter": maxiter,
-                            "initial_simplex": simplex})
+                            "initial_simplex": initial_simplex(u0)})
     u, f = (res.x, float(res.fun)) if res.fun <= f0 else (u0, f0)
     x = lo + np.clip(u, 0.0, 1.0) * span
     nd = len(space.names)
