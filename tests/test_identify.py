@@ -4,7 +4,8 @@ Synthetic drops come from the generator's own integrator (``pipeline.synth.dynam
 RK4 at 1 microsecond, exact contact onset, smooth bilinear switching on the current
 state) plus a sensor chain (tare offset, noise 0.15 N, 0.061 N quantisation, impact at a
 random sub-sample instant); see ``tests/_identify_data.py``. The fitted model is the
-Newmark kernel with the paper's staggered coupling at dt = 1e-5 s.
+exact sampler (``[identify] exact_cost``, the default: the monolithic model without step
+error); the histories and curves keep the kernel's coupling at dt = 1e-5 s.
 
 For speed the grids are *reduced* around plausible values (the full 1 %/1 Hz/1 % grid
 over the paper's ranges is ~1e6 simulations and lives in benchmarks/bench_identify.py):
