@@ -295,6 +295,10 @@ def test_rss_across_equals_each_costs_own_call():
     other = dataclasses.replace(costs[2], body="linear")
     with pytest.raises(ModelError, match="one body, plate and g; cost 1 has 'linear'"):
         ident.rss_across([costs[0], other])
+    one = dataclasses.replace(costs[2], sample_times=np.array([0.002]),
+                              measured=np.array([10.0]))
+    with pytest.raises(ModelError, match="at least 2 sample instants a trial; cost 1 has 1"):
+        ident.rss_across([costs[0], one])
 
 
 def test_refine_each_side_by_side_equals_refining_alone():

@@ -230,7 +230,7 @@ def cfc_filter(x: np.ndarray, /, *, rate_hz: float, cfc: int, axis: int = -1,
     if not np.all(np.isfinite(arr)):
         raise InputError(f"{int(np.sum(~np.isfinite(arr)))} non-finite samples: fill or cut "
                          "them before filtering", field="x")
-    from scipy import signal  # here: its import is ~1 s of every stage's start
+    from scipy import signal  # here: its import is ~0.8 s of every stage's start
 
     return signal.filtfilt(b, a, arr, axis=axis, padtype=None)
 

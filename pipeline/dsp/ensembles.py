@@ -39,7 +39,7 @@ def resample_at(time: np.ndarray, force: np.ndarray, /, *, at: np.ndarray,
     at = np.asarray(at, dtype=float)
     outside = (at < t[0]) | (at > t[-1])
     if method == "cubic":
-        from scipy.interpolate import CubicSpline  # here: ~0.4 s of every stage's start
+        from scipy.interpolate import CubicSpline  # here: ~0.3 s of every stage's start
 
         out = CubicSpline(t, y)(at)
     elif method == "linear":

@@ -81,7 +81,7 @@ def plate_filter(force: np.ndarray, /, *, dt: float, freq_hz: float, zeta: float
     K = 2.0 / dt  # s -> K (1 - 1/z) / (1 + 1/z)
     b = [b1 * K + b0, 2 * b0, b0 - b1 * K]
     a = [K * K + a1 * K + a0, 2 * a0 - 2 * K * K, K * K - a1 * K + a0]
-    from scipy import signal as sps  # here: its import is ~1 s of every stage's start
+    from scipy import signal as sps  # here: its import is ~0.8 s of every stage's start
 
     return sps.lfilter(b, a, force)
 
@@ -127,7 +127,6 @@ def _kv_fine(n: int, /, *, amplitude: float, freq_hz: float, zeta: float, h: flo
     return x
 
 
-_PULSE_NAMES = ("t0", "amplitude", "freq_hz", "zeta", "plate_hz", "plate_zeta")
 _EPS_2POINT = float(np.finfo(float).eps) ** 0.5
 
 

@@ -852,7 +852,7 @@ def _shared_separated(par: np.ndarray, D: np.ndarray, M: np.ndarray, *, rigid: b
     Otherwise every set makes its own (``u0 = -1``)."""
     n_sets = par.shape[1]
     if n_sets < 2:
-        return _OWN, _NONE
+        return (_OWN if n_sets == 1 else np.full(0, -1, np.int64)), _NONE
     rows = [_MF, _KF, _CF, _FC] + ([_MH, _MT, _KN, _CN] if two_body else [])
     key = par[rows]
     if not (np.all(key == key[:, :1]) and np.all(D == D[0])):
@@ -872,7 +872,9 @@ class SampledResult:
 
 
 SERIAL_BELOW = 32
-"""Batches with fewer sets run on one thread (the parallel region's wake-up costs more)."""
+"""Batches with fewer sets run on one thread (the parallel region's wake-up costs more).
+Measured on the sample session's diagnosis, whose fits are 8-60 sets a call: 32 against
+256 took 11 % less time, with the same verdicts."""
 
 
 @njit(cache=True)

@@ -428,7 +428,7 @@ def _impulses(P: np.ndarray, surface: Surface, h: float, stride: int
     if surface.rigid:
         return trap, trap, np.zeros(m), np.zeros(m)
     k, c, mf = surface.stiffness_n_m, surface.damping_n_s_m, surface.mass_kg
-    from scipy import signal  # here: its import is ~1 s of every stage's start
+    from scipy import signal  # here: its import is ~0.8 s of every stage's start
 
     v = signal.lfilter([2.0 / h, -2.0 / h], [k + 2.0 * c / h, k - 2.0 * c / h], P, axis=1)
     v_end = v[:, -1]

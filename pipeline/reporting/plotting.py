@@ -98,8 +98,8 @@ def _laid_out(fig: Any, /, *, dpi: int) -> Any:
     (inches, padded by 0.1): both files are then drawn with that layout and box.
 
     ``bbox_inches="tight"`` and a layout engine made each ``savefig`` draw the figure
-    twice and lay it out each time (four layouts for a PNG and its SVG, most of the
-    figures' time); the SVG now has the PNG's very layout."""
+    twice and lay it out each time (four layouts for a PNG and its SVG); the SVG now has
+    the PNG's very layout (and its raster parts the PNG's dpi)."""
     fig.set_dpi(dpi)
     fig.draw_without_rendering()           # runs the layout engine, if any
     # keep that layout for both files: no engine (None, not "none", whose placeholder

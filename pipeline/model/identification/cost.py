@@ -154,7 +154,8 @@ def rss_across(costs: Sequence[KernelCost], /) -> Callable[[np.ndarray, Mapping[
     Raises
     ------
     ModelError
-        If the costs differ in any of those, or one is not exact or is shifted.
+        If the costs differ in any of those, one is not exact or is shifted, or a trial
+        has fewer than 2 sample instants.
     """
     from .. import exact
 
@@ -170,14 +171,17 @@ def rss_across(costs: Sequence[KernelCost], /) -> Callable[[np.ndarray, Mapping[
                              f"{c.body!r}, {dict(c.surface)}, g={c.g} against {c0.body!r}, "
                              f"{dict(c0.surface)}, g={c0.g}", field="costs")
     times = [np.asarray(c.sample_times, dtype=float) for c in costs]
+    short = [i for i, t in enumerate(times) if t.size < 2]
+    if short:
+        raise ModelError(f"rss_across needs at least 2 sample instants a trial; cost "
+                         f"{short[0]} has {times[short[0]].size}", field="costs")
     K = max(t.size for t in times)
     rows = np.empty((len(costs), K))
     meas = np.zeros((len(costs), K))
     nk = np.array([t.size for t in times], np.int64)
     for i, (t, c) in enumerate(zip(times, costs)):
         # padded evenly (the sampler's check); the kernel stops at the trial's own length
-        step = t[1] - t[0] if t.size > 1 else 1e-3
-        rows[i] = np.concatenate([t, t[-1] + step * np.arange(1, K - t.size + 1)])
+        rows[i] = np.concatenate([t, t[-1] + (t[1] - t[0]) * np.arange(1, K - t.size + 1)])
         meas[i, :t.size] = np.asarray(c.measured, dtype=float)
     v0 = np.array([c.impact_velocity for c in costs])
 

@@ -167,6 +167,7 @@ class LinearRepetition:
     refine: bool = True
 
     def space_and_cost(self) -> tuple[ParameterSpace, KernelCost]:
+        """The search space and this repetition's eq. 7 (what its refinement uses)."""
         return (space_of(self.config, "linear", dummy_mass=self.dummy_mass),
                 cost_for(self.trial, body="linear", surface=self.surface,
                          config=self.config))
@@ -201,6 +202,7 @@ class BilinearRepetition:
     refine: bool = True
 
     def space_and_cost(self) -> tuple[ParameterSpace, KernelCost]:
+        """The search space and this repetition's eq. 7 (what its refinement uses)."""
         return self.space, cost_for(self.trial, body="bilinear", surface=self.surface,
                                     config=self.config)
 
@@ -237,7 +239,8 @@ def refine_each(space: ParameterSpace, starts: Sequence[np.ndarray],
     (:func:`~.lockstep.refine_together` on :func:`~.cost.rss_across`: one kernel call a
     round instead of one a step); the results are the ones refining one at a time gives
     (same values, same steps)."""
-    if costs and all(cst.exact and cst.offset == 0.0 for cst in costs):
+    if costs and all(cst.exact and cst.offset == 0.0 and len(cst.sample_times) >= 2
+                     for cst in costs):
         across = rss_across(costs)
         return refine_together(space, starts,
                                lambda which, X: across(which, space.to_kernel(X)))
