@@ -22,7 +22,7 @@ from typing import Any, Callable, Generator, Sequence
 
 import numpy as np
 
-from .search import RefineResult, initial_simplex
+from .search import RefineResult, initial_simplex, refined
 from .space import ParameterSpace
 
 #: scipy's messages for the two ways a search ends (``scipy.optimize._optimize``).
@@ -132,10 +132,10 @@ def refine_together(space: ParameterSpace, starts: Sequence[np.ndarray],
         v = np.asarray(batch_cost(which, lo + np.clip(u, 0.0, 1.0) * span), dtype=float)
         return np.where(np.isfinite(v), v, 1e300)
 
-    u0 = np.array([np.clip((np.asarray(s, dtype=float).ravel() - lo) / span, 0.0, 1.0)
-                   for s in starts]).reshape(len(starts), nd)
     if not len(starts):
         return []
+    u0 = np.array([np.clip((np.asarray(s, dtype=float).ravel() - lo) / span, 0.0, 1.0)
+                   for s in starts]).reshape(len(starts), nd)
     f0 = values(np.arange(len(starts)), u0)
     searches = {i: nelder_mead(initial_simplex(u0[i]), xatol=xatol,
                                fatol=max(frtol * abs(float(f0[i])), 1e-300), maxiter=maxiter)
@@ -155,14 +155,9 @@ def refine_together(space: ParameterSpace, starts: Sequence[np.ndarray],
                 ends[i] = stop.value
                 del asks[i]
             at += k
-    out = []
-    for i in range(len(starts)):
-        r = ends[i]
-        u, f = (r["x"], r["fun"]) if r["fun"] <= f0[i] else (u0[i], float(f0[i]))
-        x = lo + np.clip(u, 0.0, 1.0) * span
-        out.append(RefineResult(x[:nd], float(f), 1 + r["nfev"], bool(r["success"]),
-                                str(r["message"]), 0.0))
-    return out
+    return [refined(space, lo, span, u0[i], float(f0[i]), ends[i]["x"], ends[i]["fun"],
+                    1 + ends[i]["nfev"], bool(ends[i]["success"]), str(ends[i]["message"]))
+            for i in range(len(starts))]
 
 
 __all__ = ["nelder_mead", "refine_together", "SUCCESS", "MAXITER"]

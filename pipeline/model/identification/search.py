@@ -333,10 +333,20 @@ def refine(space: ParameterSpace, x0: np.ndarray, cost: Callable[[np.ndarray], f
                    options={"xatol": xatol, "fatol": max(frtol * abs(f0), 1e-300),
                             "maxiter": maxiter,
                             "initial_simplex": initial_simplex(u0)})
-    u, f = (res.x, float(res.fun)) if res.fun <= f0 else (u0, f0)
+    return refined(space, lo, span, u0, f0, res.x, float(res.fun), n_eval[0],
+                   bool(res.success), str(res.message))
+
+
+def refined(space: ParameterSpace, lo: np.ndarray, span: np.ndarray, u0: np.ndarray,
+            f0: float, u: np.ndarray, f: float, n_eval: int, success: bool, message: str,
+            /) -> RefineResult:
+    """A refinement's result from its scaled end ``u`` (cost ``f``), never worse than its
+    start ``u0`` (cost ``f0``): body coordinates, then an extra offset if there is one."""
+    if not f <= f0:
+        u, f = u0, float(f0)
     x = lo + np.clip(u, 0.0, 1.0) * span
     nd = len(space.names)
-    return RefineResult(x[:nd], f, n_eval[0], bool(res.success), str(res.message),
+    return RefineResult(x[:nd], float(f), n_eval, success, message,
                         float(x[nd]) if len(x) > nd else 0.0)
 
 
