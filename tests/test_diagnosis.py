@@ -100,6 +100,28 @@ def test_rss_and_predict_agree_and_fit_recovers_a_known_model():
     assert max(float(np.max(np.abs(p - t.measured))) for p, t in zip(pred, trials)) < 0.5
 
 
+def test_rss_of_several_trials_is_the_sum_of_each_trial_alone():
+    # trials of different lengths share one padded call; the rows built for one trial list
+    # are kept by the simulator and reused: every call must equal its per-trial sums
+    spec = fx.ModelSpec.baseline("linear")
+    truth = np.array([0.6, 70.0, 0.25])
+    trials = [_trial(spec, truth, height=h, phase=p, tid=f"t{i}")
+              for i, (h, p) in enumerate(((0.5, 0.2), (0.9, 0.55), (0.3, 0.8)))]
+    trials[1] = replace(trials[1], t=trials[1].t[:-6], measured=trials[1].measured[:-6])
+    x = np.array([[0.55, 65.0, 0.2], [0.7, 80.0, 0.3]])
+    shift = np.array([1e-4, -2e-4])
+    sim = dg.Simulator(spec, CTX, ST)
+    alone = sum(dg.Simulator(spec, CTX, ST).rss(x, [tr], stop=ST.fit_window, shift=shift)
+                for tr in trials)
+    for subset in (trials, trials, trials[1:], trials):
+        want = alone if len(subset) == 3 else sum(
+            dg.Simulator(spec, CTX, ST).rss(x, [tr], stop=ST.fit_window, shift=shift)
+            for tr in subset)
+        got = sim.rss(x, subset, stop=ST.fit_window, shift=shift)
+        assert_allclose(got, want, rtol=1e-12)
+    assert np.all(alone > 0)
+
+
 def test_paired_t_and_selection_rules():
     assert dg._paired_t(np.array([1.0, 1.0, 1.0])) == math.inf
     assert dg._paired_t(np.array([1.0, -1.0, 0.0])) == pytest.approx(0.0)

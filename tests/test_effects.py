@@ -143,3 +143,24 @@ def test_effect_param_bounds_are_checked():
         fx.EffectParam("a", 0.0, 1.0, 3.0)
     with pytest.raises(ModelError, match="bounds must satisfy lo < hi"):
         fx.EffectParam("a", 1.0, 1.0, 1.0)
+
+
+def test_prebuilt_columns_give_the_same_parameters_and_lag():
+    # the diagnosis' simulator builds the column layout once (ModelSpec.columns) and
+    # passes it on every call: the kernel parameters and lags must not depend on that
+    spec = fx.ModelSpec.baseline("linear").plus("sensor_bandwidth").plus("tensionless_contact")
+    cols = spec.columns(CTX)
+    assert cols[0] == len(spec.coordinates(CTX))
+    rng = np.random.default_rng(3)
+    c = spec.coordinates(CTX)
+    x = np.array([[co.lo + (co.hi - co.lo) * u for co, u in zip(c, rng.random(len(c)))]
+                  for _ in range(4)])
+    a = spec.kernel_params(x, ctx=CTX, impact_velocity=V0)
+    b = spec.kernel_params(x, ctx=CTX, impact_velocity=V0, columns=cols)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert_allclose(b[k], a[k], rtol=0, atol=0)
+    assert_allclose(spec.lag(x, ctx=CTX, columns=cols), spec.lag(x, ctx=CTX), rtol=0, atol=0)
+    assert np.all(spec.lag(x, ctx=CTX) > 0)  # the sensor's group delay
+    with pytest.raises(ModelError, match=f"expected {cols[0]} coordinates per set, got 3"):
+        spec.kernel_params(x[:, :3], ctx=CTX, impact_velocity=V0, columns=cols)

@@ -215,10 +215,14 @@ class Simulator:
         self.spec, self.ctx, self.settings = spec, ctx, settings
         self.flags = spec.flags()
         self.n_sims = 0
+        self._layouts: dict[tuple, tuple] = {}
+        spec.coordinates(ctx)  # refuses an inconsistent spec here, once
+        self._columns = spec.columns(ctx)
 
     def _params(self, x: np.ndarray, heights: np.ndarray) -> dict[str, np.ndarray]:
         v = np.sqrt(2.0 * self.settings.g * np.asarray(heights, float))
-        return self.spec.kernel_params(x, ctx=self.ctx, impact_velocity=v)
+        return self.spec.kernel_params(x, ctx=self.ctx, impact_velocity=v,
+                                       columns=self._columns)
 
     @property
     def exact(self) -> bool:
@@ -243,29 +247,21 @@ class Simulator:
         nx = x.shape[0]
         # the nuisance shift is counted from the model's own lag (ModelSpec.lag)
         tau = np.zeros(nx) if shift is None else (
-            np.broadcast_to(np.asarray(shift, float), (nx,)) + self.spec.lag(x, ctx=self.ctx))
-        sel = [tr.mask(start=0.0, stop=stop, after_contact=True) for tr in trials]
+            np.broadcast_to(np.asarray(shift, float), (nx,))
+            + self.spec.lag(x, ctx=self.ctx, columns=self._columns))
         self.n_sims += nx * len(trials)
         if self.exact:
-            # one call for every (trial, row): rows padded to the longest trial
-            K = max(int(m.sum()) for m in sel)
-            st = np.empty((len(trials) * nx, K))
-            meas = np.zeros((len(trials) * nx, K))
-            nk = np.empty(len(trials) * nx, np.int64)
-            for j, (tr, m) in enumerate(zip(trials, sel)):
-                t = tr.t[m]
-                k = t.size
-                dt = (t[1] - t[0]) if k > 1 else 1.0 / self.settings.rate
-                row = np.concatenate([t, t[-1] + dt * np.arange(1, K - k + 1)])
-                st[j * nx:(j + 1) * nx] = row[None, :] + tau[:, None]
-                meas[j * nx:(j + 1) * nx, :k] = tr.measured[m]
-                nk[j * nx:(j + 1) * nx] = k
-            p = self._params(np.tile(x, (len(trials), 1)),
-                             np.repeat([tr.height for tr in trials], nx))
+            rows, meas1, nk1, heights = self._exact_layout(trials, stop)
+            # one call for every (trial, row), trial-major
+            st = (rows[:, None, :] + tau[None, :, None]).reshape(-1, rows.shape[1])
+            meas = np.repeat(meas1, nx, axis=0)
+            nk = np.repeat(nk1, nx)
+            p = self._params(np.tile(x, (len(trials), 1)), np.repeat(heights, nx))
             r = exact.sample_batch(p, sample_times=st, measured=meas, n_valid=nk,
                                    g=self.settings.g, **self.flags)
             tot = r.rss.reshape(len(trials), nx).sum(axis=0)
             return np.where(np.isfinite(tot), tot, np.inf)
+        sel = [tr.mask(start=0.0, stop=stop, after_contact=True) for tr in trials]
         coupling, h = self.settings.coupling, self.settings.dt
         t_end = max(float(tr.t[m].max()) for tr, m in zip(trials, sel)) + float(
             np.max(np.abs(tau)))
@@ -290,6 +286,34 @@ class Simulator:
             tot += np.sum((tr.measured[m][None, :] - pred) ** 2, axis=1)
         return np.where(np.isfinite(tot), tot, np.inf)
 
+    def _exact_layout(self, trials: Sequence[TrialData], stop: float
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The exact sampler's rows of ``trials`` in (0, ``stop``], one per trial: instants
+        padded to the longest trial at each trial's spacing, measured force (0 in the
+        padding), valid counts and drop heights. Built once per trial list (a fit calls
+        :meth:`rss` thousands of times with the same trials); the key holds the trials,
+        so their ids cannot be reused while it is cached."""
+        key = (tuple(map(id, trials)), float(stop))
+        hit = self._layouts.get(key)
+        if hit is not None:
+            return hit[1]
+        sel = [tr.mask(start=0.0, stop=stop, after_contact=True) for tr in trials]
+        K = max(int(m.sum()) for m in sel)
+        rows = np.empty((len(trials), K))
+        meas = np.zeros((len(trials), K))
+        nk = np.empty(len(trials), np.int64)
+        for j, (tr, m) in enumerate(zip(trials, sel)):
+            t = tr.t[m]
+            k = t.size
+            dt = (t[1] - t[0]) if k > 1 else 1.0 / self.settings.rate
+            rows[j] = np.concatenate([t, t[-1] + dt * np.arange(1, K - k + 1)])
+            meas[j, :k] = tr.measured[m]
+            nk[j] = k
+        heights = np.array([tr.height for tr in trials], float)
+        out = (rows, meas, nk, heights)
+        self._layouts[key] = (tuple(trials), out)
+        return out
+
     def predict(self, x: np.ndarray, trials: Sequence[TrialData]) -> list[np.ndarray]:
         """Simulated plate force (N) at every ``trial.t`` of each trial (0 before contact),
         at the trial's best alignment (:func:`aligned`).
@@ -308,7 +332,8 @@ class Simulator:
         # the alignment searches shifts around the model's own lag (as the fits do); the
         # grid covers the latest sample at the largest shift
         smax = self.settings.max_shift
-        lag = float(self.spec.lag(x, ctx=self.ctx)[0]) if smax > 0 else 0.0
+        lag = (float(self.spec.lag(x, ctx=self.ctx, columns=self._columns)[0])
+               if smax > 0 else 0.0)
         t_end = max(float(tr.t.max()) for tr in trials) + max(smax, 0.0) + lag
         p = self._params(np.repeat(x, len(trials), axis=0),
                          np.array([tr.height for tr in trials]))

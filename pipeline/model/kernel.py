@@ -967,7 +967,7 @@ def _broadcast_params(params: Mapping[str, Any], *, rigid: bool, bilinear: bool,
     n = shape[0] if shape else 1
     par = np.empty((len(_FIELDS), n))
     for r, a in enumerate(arrays):
-        par[r] = np.broadcast_to(a, (n,))
+        par[r] = a   # a scalar or (1,) broadcasts on assignment
     return par, n
 
 

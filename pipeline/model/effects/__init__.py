@@ -416,19 +416,30 @@ class ModelSpec:
             raise ModelError(f"duplicate coordinate names in {names_}", field="effects")
         return base + extra
 
+    def columns(self, ctx: ModelContext, /) -> tuple[int, tuple[tuple[Effect, tuple[str, ...]], ...]]:
+        """The number of coordinates and, per effect in order, the effect and the names of
+        its columns (which follow the 3 base ones). A caller evaluating the same model many
+        times (:class:`pipeline.model.diagnosis.Simulator`) builds this once and passes it
+        as ``columns=`` to :meth:`kernel_params` and :meth:`lag`."""
+        parts = tuple((get(e), tuple(p.name for p in get(e).parameters(ctx)))
+                      for e in self.effects)
+        return 3 + sum(len(names) for _, names in parts), parts
+
     def kernel_params(self, x: np.ndarray, /, *, ctx: ModelContext,
-                      impact_velocity: float | np.ndarray) -> KernelParams:
+                      impact_velocity: float | np.ndarray,
+                      columns: tuple | None = None) -> KernelParams:
         """Map coordinates ``x`` (shape (n, d)) to the kernel's SI parameter arrays.
 
         ``impact_velocity`` (m/s) is the nominal sqrt(2gh) of the trial; the
-        ``impact_velocity`` effect scales it.
+        ``impact_velocity`` effect scales it. ``columns``: :meth:`columns` of ``ctx``,
+        if already built.
 
         Raises
         ------
         ModelError
             If ``x`` has the wrong number of columns.
         """
-        x, parts = self._split(x, ctx)
+        x, parts = self._split(x, ctx, columns)
         n = x.shape[0]
         mass = x[:, 0] * ctx.dummy_mass
         omega = 2.0 * np.pi * x[:, 1]
@@ -441,7 +452,7 @@ class ModelSpec:
             params = eff.apply(params, vals, ctx)
         return params
 
-    def _split(self, x: np.ndarray, ctx: ModelContext, /
+    def _split(self, x: np.ndarray, ctx: ModelContext, columns: tuple | None = None, /
                ) -> tuple[np.ndarray, list[tuple[Effect, dict[str, np.ndarray]]]]:
         """``x`` as a 2-D float array and, per effect in order, its columns by name.
 
@@ -451,28 +462,31 @@ class ModelSpec:
             If ``x`` has the wrong number of columns.
         """
         x = np.atleast_2d(np.asarray(x, dtype=float))
-        coords = self.coordinates(ctx)
-        if x.shape[1] != len(coords):
-            raise ModelError(f"expected {len(coords)} coordinates per set, got {x.shape[1]}",
+        if columns is None:
+            self.coordinates(ctx)  # refuses inconsistent specs (duplicate names)
+            columns = self.columns(ctx)
+        n, layout = columns
+        if x.shape[1] != n:
+            raise ModelError(f"expected {n} coordinates per set, got {x.shape[1]}",
                              field="x")
         parts, col = [], 3
-        for e in self.effects:
-            eff = get(e)
-            ps = eff.parameters(ctx)
-            parts.append((eff, {p.name: x[:, col + i] for i, p in enumerate(ps)}))
-            col += len(ps)
+        for eff, names in layout:
+            parts.append((eff, {name: x[:, col + i] for i, name in enumerate(names)}))
+            col += len(names)
         return x, parts
 
-    def lag(self, x: np.ndarray, /, *, ctx: ModelContext) -> np.ndarray:
+    def lag(self, x: np.ndarray, /, *, ctx: ModelContext,
+            columns: tuple | None = None) -> np.ndarray:
         """The model's delay of the measured force (s, one per row of ``x``): the sum of
         its effects' :meth:`Effect.lag`; the offset of a fit's nuisance time shift.
+        ``columns``: :meth:`columns` of ``ctx``, if already built.
 
         Raises
         ------
         ModelError
             If ``x`` has the wrong number of columns.
         """
-        x, parts = self._split(x, ctx)
+        x, parts = self._split(x, ctx, columns)
         out = np.zeros(x.shape[0])
         for eff, vals in parts:
             out = out + eff.lag(vals, ctx)
