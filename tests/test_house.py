@@ -190,3 +190,19 @@ def test_every_config_option_has_a_docstring():
         missing += [f"[{cls.__name__}] {f.name}" for f in dataclasses.fields(cls)
                     if f.name not in documented]
     assert not missing, f"config options without a docstring: {missing}"
+
+
+@pytest.mark.parametrize("stage", ["ingest", "represent", "tables", "export"])
+def test_light_stages_start_without_the_heavy_scipy_modules(stage):
+    # every stage is its own process under `make run`; scipy.optimize (~0.3 s) and
+    # scipy.signal (~0.8 s) are imported where they are called, not when a stage that
+    # does not need them starts
+    import subprocess
+    import sys
+
+    code = ("import sys, pipeline.workflows.run as r; r.spec(%r); "
+            "print(sorted(m for m in ('scipy.optimize', 'scipy.signal', 'scipy.interpolate') "
+            "if m in sys.modules))" % stage)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=ROOT.parent)
+    assert out.stdout.strip() == "[]", f"{stage} imports {out.stdout.strip()} at start"

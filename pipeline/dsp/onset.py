@@ -23,7 +23,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import optimize
 
 from ..errors import InputError
 from .noise import robust_noise
@@ -89,6 +88,9 @@ def _edge_t0(t: np.ndarray, y: np.ndarray, *, order: int, lo: float, hi: float) 
     a, b = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
     if b <= a:
         return float(grid[k])
+    # imported here: scipy.optimize is ~0.3 s of the start of every stage that imports dsp
+    from scipy import optimize
+
     res = optimize.minimize_scalar(cost, bounds=(a, b), method="bounded",
                                    options={"xatol": 1e-9 * (hi - lo) + 1e-12})
     return float(res.x if res.fun <= costs[k] else grid[k])

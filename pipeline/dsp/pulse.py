@@ -29,7 +29,6 @@ import math
 from typing import Any
 
 import numpy as np
-from scipy import optimize
 
 from .onset import foot_span
 from .peaks import PeakEstimate
@@ -294,6 +293,8 @@ def fit_pulse(time: np.ndarray, force: np.ndarray, /, *, phases: Phases, level: 
     # much stiffer than the datasheet, also from a stiff plate (the other minimum)
     plate_starts = [plate_hz] + ([plate_hi] if fit_plate and plate_hi > 1.5 * plate_hz
                                  else [])
+    from scipy import optimize  # here, as in onset.py: not at every stage's start
+
     for p0 in plate_starts:
         for f0 in (1.0 / (2 * T), 1.0 / (3 * T)):
             for s0 in (0.25, 0.75):
