@@ -113,13 +113,19 @@ def test_rss_of_several_trials_is_the_sum_of_each_trial_alone():
     sim = dg.Simulator(spec, CTX, ST)
     alone = sum(dg.Simulator(spec, CTX, ST).rss(x, [tr], stop=ST.fit_window, shift=shift)
                 for tr in trials)
-    for subset in (trials, trials, trials[1:], trials):
-        want = alone if len(subset) == 3 else sum(
-            dg.Simulator(spec, CTX, ST).rss(x, [tr], stop=ST.fit_window, shift=shift)
-            for tr in subset)
-        got = sim.rss(x, subset, stop=ST.fit_window, shift=shift)
+    # lists of the same length and the same list with another window must not share rows
+    for subset, stop in ((trials, ST.fit_window), (trials, ST.fit_window),
+                         (trials[1:], ST.fit_window), (trials[::2], ST.fit_window),
+                         (trials, 0.006), (trials, ST.fit_window)):
+        want = sum(dg.Simulator(spec, CTX, ST).rss(x, [tr], stop=stop, shift=shift)
+                   for tr in subset)
+        got = sim.rss(x, subset, stop=stop, shift=shift)
         assert_allclose(got, want, rtol=1e-12)
+    assert_allclose(sim.rss(x, trials, stop=ST.fit_window, shift=shift), alone, rtol=1e-12)
     assert np.all(alone > 0)
+    # the rows are built from the trials' arrays, which cannot change under them
+    with pytest.raises(ValueError, match="read-only"):
+        trials[0].measured[0] += 1.0
 
 
 def test_paired_t_and_selection_rules():

@@ -150,7 +150,11 @@ def test_prebuilt_columns_give_the_same_parameters_and_lag():
     # passes it on every call: the kernel parameters and lags must not depend on that
     spec = fx.ModelSpec.baseline("linear").plus("sensor_bandwidth").plus("tensionless_contact")
     cols = spec.columns(CTX)
-    assert cols[0] == len(spec.coordinates(CTX))
+    c = spec.coordinates(CTX)
+    assert cols[0] == len(c)
+    # the layout names the coordinates after the 3 base ones, in order, with their owners
+    assert [(eff.name, n) for eff, names in cols[1] for n in names] == [
+        (co.owner, co.name) for co in c[3:]]
     rng = np.random.default_rng(3)
     c = spec.coordinates(CTX)
     x = np.array([[co.lo + (co.hi - co.lo) * u for co, u in zip(c, rng.random(len(c)))]
@@ -164,3 +168,8 @@ def test_prebuilt_columns_give_the_same_parameters_and_lag():
     assert np.all(spec.lag(x, ctx=CTX) > 0)  # the sensor's group delay
     with pytest.raises(ModelError, match=f"expected {cols[0]} coordinates per set, got 3"):
         spec.kernel_params(x[:, :3], ctx=CTX, impact_velocity=V0, columns=cols)
+    other = fx.ModelSpec.baseline("linear").plus("tensionless_contact").plus("sensor_bandwidth")
+    with pytest.raises(ModelError, match=r"columns are for effects \['plate_dynamics', "
+                       r"'sensor_bandwidth', 'tensionless_contact'\], not "
+                       r"\['plate_dynamics', 'tensionless_contact', 'sensor_bandwidth'\]"):
+        other.lag(x, ctx=CTX, columns=cols)

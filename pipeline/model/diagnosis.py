@@ -91,6 +91,13 @@ class TrialData:
     """Head speed just before impact from the markers (m/s, downward positive; NaN if
     unknown): independent evidence on the impact velocity."""
 
+    def __post_init__(self) -> None:
+        # read-only copies: a Simulator keeps the rows it built from a trial's arrays
+        for name in ("t", "measured", "noise"):
+            a = np.array(getattr(self, name), dtype=float, copy=True)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+
     def mask(self, *, start: float, stop: float, after_contact: bool = False) -> np.ndarray:
         m = (self.t >= start - 1e-9) & (self.t <= stop + 1e-9)
         if after_contact:
@@ -237,8 +244,8 @@ class Simulator:
         shift per row; ``lag`` the model's :meth:`ModelSpec.lag`), at ``t`` if ``shift``
         is None. Unstable or failed sets cost +inf.
 
-        Exact sampler: one call per trial, every row sampled exactly at its shifted
-        instants. Kernel: one call for all (trial, row) pairs, recorded on the step grid
+        Exact sampler: one call for every (trial, row), each sampled exactly at its
+        shifted instants. Kernel: one call for all (trial, row) pairs, recorded on the step grid
         and interpolated linearly at the shifted instants (the kernel's own sampling).
         """
         from . import exact, kernel
@@ -288,11 +295,31 @@ class Simulator:
 
     def _exact_layout(self, trials: Sequence[TrialData], stop: float
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The exact sampler's rows of ``trials`` in (0, ``stop``], one per trial: instants
-        padded to the longest trial at each trial's spacing, measured force (0 in the
-        padding), valid counts and drop heights. Built once per trial list (a fit calls
-        :meth:`rss` thousands of times with the same trials); the key holds the trials,
-        so their ids cannot be reused while it is cached."""
+        """The exact sampler's rows of ``trials`` in (0, ``stop``], one per trial.
+
+        Built once per trial list and ``stop``: a fit calls :meth:`rss` thousands of times
+        with the same trials. The cache is keyed by the trials' ids; its entry holds the
+        trials themselves, so an id cannot be reused while the entry lives, and their
+        arrays are read-only (:class:`TrialData`), so the rows cannot go stale.
+
+        Parameters
+        ----------
+        trials : sequence of TrialData
+        stop : float
+            End of the window after the impact (s).
+
+        Returns
+        -------
+        rows : ndarray, shape (n_trials, K)
+            Sample instants after contact (s), each trial padded to the longest one at its
+            own spacing.
+        measured : ndarray, shape (n_trials, K)
+            Measured plate force at those instants (N), 0 in the padding.
+        n_valid : ndarray of int, shape (n_trials,)
+            Each trial's number of real instants.
+        heights : ndarray, shape (n_trials,)
+            Drop heights (m).
+        """
         key = (tuple(map(id, trials)), float(stop))
         hit = self._layouts.get(key)
         if hit is not None:

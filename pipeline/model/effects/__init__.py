@@ -417,10 +417,21 @@ class ModelSpec:
         return base + extra
 
     def columns(self, ctx: ModelContext, /) -> tuple[int, tuple[tuple[Effect, tuple[str, ...]], ...]]:
-        """The number of coordinates and, per effect in order, the effect and the names of
-        its columns (which follow the 3 base ones). A caller evaluating the same model many
-        times (:class:`pipeline.model.diagnosis.Simulator`) builds this once and passes it
-        as ``columns=`` to :meth:`kernel_params` and :meth:`lag`."""
+        """The layout of this model's coordinates in ``ctx``, for :meth:`kernel_params`
+        and :meth:`lag` (``columns=``).
+
+        A caller that evaluates the same model many times
+        (:class:`pipeline.model.diagnosis.Simulator`) builds it once. It belongs to this
+        spec and this ``ctx``. The effects' names are checked where it is used; the
+        context cannot be.
+
+        Returns
+        -------
+        n : int
+            The number of coordinates (3 base ones, then the effects').
+        parts : tuple of (Effect, tuple of str)
+            Per effect in order, the effect and the names of its columns.
+        """
         parts = tuple((get(e), tuple(p.name for p in get(e).parameters(ctx)))
                       for e in self.effects)
         return 3 + sum(len(names) for _, names in parts), parts
@@ -456,16 +467,22 @@ class ModelSpec:
                ) -> tuple[np.ndarray, list[tuple[Effect, dict[str, np.ndarray]]]]:
         """``x`` as a 2-D float array and, per effect in order, its columns by name.
 
+        ``columns``: :meth:`columns` of ``ctx`` if already built (else built here).
+
         Raises
         ------
         ModelError
-            If ``x`` has the wrong number of columns.
+            If ``x`` has the wrong number of columns, or ``columns`` belongs to another
+            model.
         """
         x = np.atleast_2d(np.asarray(x, dtype=float))
         if columns is None:
             self.coordinates(ctx)  # refuses inconsistent specs (duplicate names)
             columns = self.columns(ctx)
         n, layout = columns
+        if tuple(eff.name for eff, _ in layout) != self.effects:
+            raise ModelError(f"columns are for effects {[e.name for e, _ in layout]}, not "
+                             f"{list(self.effects)}", field="columns")
         if x.shape[1] != n:
             raise ModelError(f"expected {n} coordinates per set, got {x.shape[1]}",
                              field="x")
