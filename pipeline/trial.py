@@ -30,7 +30,8 @@ PLATE_UNITS = {"Fx": "N", "Fy": "N", "Fz": "N", "Mx": "N*m", "My": "N*m", "Mz": 
                "COPx": "m", "COPy": "m"}
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
+def frozen(a: np.ndarray, /) -> np.ndarray:
+    """A read-only float copy of ``a`` (records that others may cache from)."""
     a = np.array(a, dtype=float, copy=True)
     a.setflags(write=False)
     return a
@@ -63,14 +64,14 @@ class TimeSeries:
     rate: float
 
     def __post_init__(self) -> None:
-        t = _frozen(self.time)
+        t = frozen(self.time)
         if t.ndim != 1:
             raise InputError("time must be one-dimensional", field="time")
         if not (self.rate > 0 and np.isfinite(self.rate)):
             raise InputError(f"sampling rate must be positive, got {self.rate!r}", field="rate")
         data = {}
         for k, v in self.data.items():
-            arr = _frozen(v)
+            arr = frozen(v)
             if arr.shape[0] != t.shape[0]:
                 raise InputError(f"channel has {arr.shape[0]} samples, time has {t.shape[0]}",
                                  field=k)

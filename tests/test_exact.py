@@ -361,3 +361,29 @@ def test_rows_are_the_kernels_parameters_in_order():
     assert all(exact._FIELDS[i] == n for i, n in names.items())
     with pytest.raises(TypeError, match=r"unknown parameter\(s\) \['hc_blend'\]"):
         exact.sample_batch({**_plate(), "hc_blend": 0.5}, sample_times=T)
+
+
+def test_padded_rows_continue_each_trial_at_its_own_spacing():
+    # the one padding of several trials for sample_batch's n_valid (diagnosis, rss_across)
+    t = [np.arange(4) * 1e-3 + 2e-4, np.arange(2) * 5e-4, np.array([3e-4])]
+    y = [np.array([1.0, 2.0, 3.0, 4.0]), np.array([5.0, 6.0]), np.array([7.0])]
+    rows, meas, nk = exact.padded_rows(t, y, single_step=1e-3)
+    assert_allclose(rows, [[2e-4, 12e-4, 22e-4, 32e-4], [0.0, 5e-4, 10e-4, 15e-4],
+                           [3e-4, 13e-4, 23e-4, 33e-4]], rtol=0, atol=1e-15)
+    assert_allclose(meas, [[1, 2, 3, 4], [5, 6, 0, 0], [7, 0, 0, 0]], rtol=0, atol=0)
+    assert nk.tolist() == [4, 2, 1] and nk.dtype == np.int64
+    # each padded row is a valid sample_batch row: the RSS stops at the trial's length
+    p = {"mass": 0.2, "stiffness": 4e4, "damping": 40.0, "impact_velocity": 3.0,
+         "surface_mass": 15.0, "surface_stiffness": 8e7, "surface_damping": 700.0}
+    r = exact.sample_batch({k: np.full(3, v) for k, v in p.items()}, sample_times=rows,
+                           measured=meas, n_valid=nk)
+    for j in range(3):
+        alone = exact.sample_batch(p, sample_times=t[j], measured=y[j])
+        assert_allclose(r.rss[j], alone.rss[0], rtol=1e-12)
+    with pytest.raises(ModelError, match=r"trial 2: need matching instants and samples "
+                                         r"\(at least 2\), got \(1,\) and \(1,\)"):
+        exact.padded_rows(t, y)
+    with pytest.raises(ModelError, match=r"trial 0: .* got \(4,\) and \(3,\)"):
+        exact.padded_rows([t[0]], [y[0][:3]], single_step=1e-3)
+    with pytest.raises(ModelError, match="3 trials' instants but 2 trials' samples"):
+        exact.padded_rows(t, y[:2], single_step=1e-3)

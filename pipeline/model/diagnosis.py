@@ -50,6 +50,7 @@ import numpy as np
 from .. import parallel
 from ..config import DiagnoseConfig, IdentifyConfig
 from ..errors import ModelError
+from ..trial import frozen
 from . import effects as fx
 from . import identification as ident
 from . import residuals as res
@@ -94,9 +95,7 @@ class TrialData:
     def __post_init__(self) -> None:
         # read-only copies: a Simulator keeps the rows it built from a trial's arrays
         for name in ("t", "measured", "noise"):
-            a = np.array(getattr(self, name), dtype=float, copy=True)
-            a.setflags(write=False)
-            object.__setattr__(self, name, a)
+            object.__setattr__(self, name, frozen(getattr(self, name)))
 
     def mask(self, *, start: float, stop: float, after_contact: bool = False) -> np.ndarray:
         m = (self.t >= start - 1e-9) & (self.t <= stop + 1e-9)
@@ -223,7 +222,6 @@ class Simulator:
         self.flags = spec.flags()
         self.n_sims = 0
         self._layouts: dict[tuple, tuple] = {}
-        spec.coordinates(ctx)  # refuses an inconsistent spec here, once
         self._columns = spec.columns(ctx)
 
     def _params(self, x: np.ndarray, heights: np.ndarray) -> dict[str, np.ndarray]:
@@ -324,20 +322,13 @@ class Simulator:
         hit = self._layouts.get(key)
         if hit is not None:
             return hit[1]
+        from . import exact
+
         sel = [tr.mask(start=0.0, stop=stop, after_contact=True) for tr in trials]
-        K = max(int(m.sum()) for m in sel)
-        rows = np.empty((len(trials), K))
-        meas = np.zeros((len(trials), K))
-        nk = np.empty(len(trials), np.int64)
-        for j, (tr, m) in enumerate(zip(trials, sel)):
-            t = tr.t[m]
-            k = t.size
-            dt = (t[1] - t[0]) if k > 1 else 1.0 / self.settings.rate
-            rows[j] = np.concatenate([t, t[-1] + dt * np.arange(1, K - k + 1)])
-            meas[j, :k] = tr.measured[m]
-            nk[j] = k
-        heights = np.array([tr.height for tr in trials], float)
-        out = (rows, meas, nk, heights)
+        rows, meas, nk = exact.padded_rows([tr.t[m] for tr, m in zip(trials, sel)],
+                                           [tr.measured[m] for tr, m in zip(trials, sel)],
+                                           single_step=1.0 / self.settings.rate)
+        out = (rows, meas, nk, np.array([tr.height for tr in trials], float))
         self._layouts[key] = (tuple(trials), out)
         return out
 

@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numba
 import numpy as np
@@ -1013,6 +1013,57 @@ def sample_batch(params: Mapping[str, Any], /, *, sample_times, body: str = "lin
                     return_samples=return_samples, rigid=rigid, two_body=bool(two_body),
                     sensor=bool(sensor), clip=damper == "clip", g=float(g),
                     serial_below=serial_below)
+
+
+def padded_rows(times: Sequence[np.ndarray], measured: Sequence[np.ndarray], /, *,
+                single_step: float | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Several trials' instants and samples as :func:`sample_batch`'s padded rows.
+
+    Each row is continued past its trial's end at its own spacing (the instants must be
+    evenly spaced to the end of the row); ``n_valid`` stops the sampling and the RSS at
+    the trial's own length.
+
+    Parameters
+    ----------
+    times : sequence of 1-D arrays
+        Each trial's evenly spaced sample instants (s), at least one each.
+    measured : sequence of 1-D arrays
+        Each trial's measured plate force at those instants (N).
+    single_step : float, optional, keyword-only
+        The spacing (s) to pad a trial of a single instant with.
+
+    Returns
+    -------
+    sample_times, measured : ndarray, shape (n_trials, K)
+        K the longest trial's length; the measured force is 0 in the padding.
+    n_valid : ndarray of int64, shape (n_trials,)
+
+    Raises
+    ------
+    ModelError
+        If the two sequences differ in length, a trial has no instant, its samples do
+        not match its instants, or it has a single instant and ``single_step`` is not
+        given.
+    """
+    if len(times) != len(measured):
+        raise ModelError(f"{len(times)} trials' instants but {len(measured)} trials' "
+                         "samples", field="measured")
+    K = max((np.size(t) for t in times), default=0)
+    rows, meas = np.empty((len(times), K)), np.zeros((len(times), K))
+    nk = np.empty(len(times), np.int64)
+    for j, (t, y) in enumerate(zip(times, measured)):
+        t, y = np.asarray(t, float), np.asarray(y, float)
+        k = t.size
+        if k == 0 or y.shape != t.shape or (k == 1 and single_step is None):
+            raise ModelError(f"trial {j}: need matching instants and samples (at least "
+                             f"{1 if single_step is not None else 2}), got {t.shape} and "
+                             f"{y.shape}", field="sample_times")
+        step = (t[1] - t[0]) if k > 1 else single_step
+        rows[j] = np.concatenate([t, t[-1] + step * np.arange(1, K - k + 1)])
+        meas[j, :k] = y
+        nk[j] = k
+    return rows, meas, nk
 
 
 def _layout(rigid: bool, two_body: bool, sensor: bool) -> tuple[np.ndarray, int]:

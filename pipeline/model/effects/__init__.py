@@ -432,9 +432,9 @@ class ModelSpec:
         parts : tuple of (Effect, tuple of str)
             Per effect in order, the effect and the names of its columns.
         """
-        parts = tuple((get(e), tuple(p.name for p in get(e).parameters(ctx)))
-                      for e in self.effects)
-        return 3 + sum(len(names) for _, names in parts), parts
+        coords = self.coordinates(ctx)  # refuses duplicate coordinate names
+        return len(coords), tuple((get(e), tuple(c.name for c in coords[3:] if c.owner == e))
+                                  for e in self.effects)
 
     def kernel_params(self, x: np.ndarray, /, *, ctx: ModelContext,
                       impact_velocity: float | np.ndarray,
@@ -476,10 +476,7 @@ class ModelSpec:
             model.
         """
         x = np.atleast_2d(np.asarray(x, dtype=float))
-        if columns is None:
-            self.coordinates(ctx)  # refuses inconsistent specs (duplicate names)
-            columns = self.columns(ctx)
-        n, layout = columns
+        n, layout = self.columns(ctx) if columns is None else columns
         if tuple(eff.name for eff, _ in layout) != self.effects:
             raise ModelError(f"columns are for effects {[e.name for e, _ in layout]}, not "
                              f"{list(self.effects)}", field="columns")

@@ -175,14 +175,7 @@ def rss_across(costs: Sequence[KernelCost], /) -> Callable[[np.ndarray, Mapping[
     if short:
         raise ModelError(f"rss_across needs at least 2 sample instants a trial; cost "
                          f"{short[0]} has {times[short[0]].size}", field="costs")
-    K = max(t.size for t in times)
-    rows = np.empty((len(costs), K))
-    meas = np.zeros((len(costs), K))
-    nk = np.array([t.size for t in times], np.int64)
-    for i, (t, c) in enumerate(zip(times, costs)):
-        # padded evenly (the sampler's check); the kernel stops at the trial's own length
-        rows[i] = np.concatenate([t, t[-1] + (t[1] - t[0]) * np.arange(1, K - t.size + 1)])
-        meas[i, :t.size] = np.asarray(c.measured, dtype=float)
+    rows, meas, nk = exact.padded_rows(times, [c.measured for c in costs])
     v0 = np.array([c.impact_velocity for c in costs])
 
     def f(which: np.ndarray, params: Mapping[str, np.ndarray]) -> np.ndarray:
